@@ -1,0 +1,225 @@
+"""The daemon's configuration: TOML validated by pydantic, units in every field name.
+
+Per-axis settings common to all axes go in ``[axis_defaults]``; ``[axes.<name>]`` lists the axes
+and overrides what differs (deep-merged over the defaults). Unknown keys are errors, so a typo
+never silently falls back to a default. ``load_config`` raises ``ConfigError`` whose ``errors``
+are (field path, reason) pairs, which ``hydrotrack check-config`` prints one per line.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from daemon.control.controllers import ControllerKind
+
+
+def config_dir() -> Path:
+    """The repository's ``config/`` (editable install), or ``$HYDROTRACK_CONFIG_DIR``."""
+    env = os.environ.get("HYDROTRACK_CONFIG_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "config"
+
+
+def default_config_path() -> Path:
+    return config_dir() / "hydrotrack.toml"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Mechanics(_Strict):
+    """What the controller knows about the axis: nominal values from the drawings/commissioning."""
+
+    mass_kg: float = Field(25.0, gt=0, description="equivalent moving mass M (eq. 1)")
+    head_area_m2: float = Field(1.140e-3, gt=0, description="A_h, 38.1 mm bore")
+    rod_area_m2: float = Field(0.942e-3, gt=0, description="A_r, annulus with a 15.9 mm rod")
+    stroke_m: float = Field(0.30, gt=0)
+
+    @model_validator(mode="after")
+    def _areas(self) -> Mechanics:
+        if self.rod_area_m2 >= self.head_area_m2:
+            raise ValueError("rod_area_m2 must be smaller than head_area_m2 (single-rod cylinder)")
+        return self
+
+
+class Limits(_Strict):
+    soft_min_m: float = 0.010
+    soft_max_m: float = 0.290
+    velocity_m_per_s: float = Field(0.40, gt=0, description="trajectory planning limit")
+    accel_m_per_s2: float = Field(6.0, gt=0, description="trajectory planning limit")
+
+    @model_validator(mode="after")
+    def _order(self) -> Limits:
+        if not self.soft_min_m < self.soft_max_m:
+            raise ValueError("soft_min_m must be below soft_max_m")
+        return self
+
+
+class Valve(_Strict):
+    rated_current_mA: float = Field(35.0, gt=0, description="nominal full-flow current (paper: 2.5 mA is 7 %)")
+
+
+class Design(_Strict):
+    """Inputs of the gain design (paper section VI-B, VI-C; ``hydrotrack tune`` prints the result)."""
+
+    natural_frequency_rad_s: float = Field(100.0, gt=0, description="omega_n of eq. 26 (paper: 100)")
+    damping_ratio: float = Field(0.7, gt=0, description="zeta of eq. 26 (paper: 0.7)")
+    full_current_accel_error_m_per_s2: float = Field(
+        35.0, gt=0, description="acceleration error that uses the whole rated current: K3 = i_rated / this (eq. 28)")
+    observer_speed_factor: float = Field(4.0, ge=1, description="observers this many times faster than the loop")
+    friction_exponent: float = Field(1.5, gt=1, lt=2, description="mu of eq. 8 (paper: 1.5)")
+    threshold_velocity_m_per_s: float = Field(0.02, gt=0, description="D_v of eq. 15 (paper: 0.02 m/s)")
+    design_move_m: float = Field(0.05, gt=0, description="typical move whose velocity profile sets k via eq. 14")
+    design_move_duration_s: float = Field(0.5, gt=0)
+
+
+class AfcGains(_Strict):
+    """Acceleration-feedback gains; a field left out takes the designed value (``hydrotrack tune``)."""
+
+    k1_mA_per_m: float | None = Field(None, gt=0)
+    k2_mA_per_m_per_s: float | None = Field(None, ge=0)
+    k3_mA_per_m_per_s2: float | None = Field(None, ge=0)
+    note: str = ""
+
+
+class PdGains(_Strict):
+    k1_mA_per_m: float = Field(1.0e4, gt=0, description="paper Table II: 1e4 mA/m")
+    k2_mA_per_m_per_s: float = Field(110.0, ge=0, description="paper Table II: 110 mA/(m/s)")
+    note: str = ""
+
+
+class ObserverGains(_Strict):
+    """Observer gains; left out, they take the designed values."""
+
+    velocity_gain_rad_s: float | None = Field(None, gt=0, description="k_v (paper: 500)")
+    friction_gain: float | None = Field(None, gt=0, description="k of eq. 8")
+    max_gap_s: float = Field(0.004, gt=0, description="longest sample gap the observer integrates over")
+
+
+class Controller(_Strict):
+    kind: ControllerKind = ControllerKind.AFC
+    threshold_current_mA: float = Field(0.0, ge=0, description="i_th of eq. 34 (from the quasi-static test)")
+    deadband_error_band_m: float = Field(
+        1.0e-4, ge=0, description="i_c ramps over +-this error instead of switching (no chatter at rest)")
+
+
+class AxisConfig(_Strict):
+    mechanics: Mechanics = Mechanics()
+    limits: Limits = Limits()
+    valve: Valve = Valve()
+    design: Design = Design()
+    afc: AfcGains = AfcGains()
+    pd: PdGains = PdGains()
+    observer: ObserverGains = ObserverGains()
+    controller: Controller = Controller()
+
+    @model_validator(mode="after")
+    def _limits_in_stroke(self) -> AxisConfig:
+        if self.limits.soft_min_m < 0 or self.limits.soft_max_m > self.mechanics.stroke_m:
+            raise ValueError("soft limits must lie inside [0, mechanics.stroke_m]")
+        return self
+
+
+class Hal(_Strict):
+    backend: str = "embedded"
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class CompareExperiment(_Strict):
+    """The paper's tracking experiment (section VII): one quintic move, both controllers."""
+
+    axis: str = "x"
+    start_m: float = 0.125
+    distance_m: float = 0.05
+    duration_s: float = Field(0.5, gt=0, description="transition time of the quintic")
+    hold_before_s: float = Field(0.3, ge=0)
+    hold_after_s: float = Field(0.4, ge=0)
+    settle_window_s: float = Field(0.1, ge=0, description="metric window past the end of the move")
+    max_lag_s: float = Field(0.05, gt=0, description="largest lag searched by eq. 33")
+    seed: int = 1
+
+
+class Experiments(_Strict):
+    compare: CompareExperiment = CompareExperiment()
+
+
+class DaemonConfig(_Strict):
+    machine: str = "line1"
+    sample_period_s: float = Field(0.001, gt=0, le=0.01)
+    hal: Hal = Hal()
+    axes: dict[str, AxisConfig] = Field(default_factory=lambda: {"x": AxisConfig(), "y": AxisConfig()})
+    experiments: Experiments = Experiments()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_axis_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping):
+            return data
+        data = dict(data)
+        defaults = data.pop("axis_defaults", None)
+        if defaults is not None:
+            axes = data.get("axes", {"x": {}, "y": {}})
+            if not isinstance(axes, Mapping):
+                return data  # let field validation report the type error
+            data["axes"] = {name: _deep_merge(defaults, own if isinstance(own, Mapping) else {})
+                            for name, own in axes.items()}
+        return data
+
+    @model_validator(mode="after")
+    def _axes(self) -> DaemonConfig:
+        if not self.axes:
+            raise ValueError("at least one axis must be configured")
+        for name in self.axes:
+            if not name.isidentifier():
+                raise ValueError(f"axis name {name!r} must be a plain identifier")
+        if self.experiments.compare.axis not in self.axes:
+            raise ValueError(f"experiments.compare.axis {self.experiments.compare.axis!r} is not a configured axis")
+        return self
+
+
+def _deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+class ConfigError(Exception):
+    """Invalid configuration; ``errors`` lists (field path, reason)."""
+
+    def __init__(self, source: str, errors: list[tuple[str, str]]) -> None:
+        self.source = source
+        self.errors = errors
+        lines = "\n".join(f"  {path}: {reason}" for path, reason in errors)
+        super().__init__(f"invalid configuration {source}:\n{lines}")
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "(top level)"
+
+
+def parse_config(data: Mapping[str, Any], source: str = "<dict>") -> DaemonConfig:
+    try:
+        return DaemonConfig.model_validate(data)
+    except ValidationError as exc:
+        errors = [(_format_loc(e["loc"]), e["msg"]) for e in exc.errors()]
+        raise ConfigError(source, errors) from None
+
+
+def load_config(path: Path | str | None = None) -> DaemonConfig:
+    """Load and validate ``path`` (default: ``config/hydrotrack.toml``)."""
+    p = Path(path) if path is not None else default_config_path()
+    try:
+        with p.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(str(p), [("(file)", "no such file")]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), [("(syntax)", str(exc))]) from None
+    return parse_config(data, str(p))

@@ -1,0 +1,115 @@
+"""One axis's control step: sensor sample in, valve current out (paper Fig. 14).
+
+``AxisControl.step`` is what the 1 kHz loop calls for every axis, every tick. It allocates
+nothing: the observer, trajectory and controller are preallocated and updated in place, and every
+internal signal stays readable as an attribute for telemetry.
+"""
+
+from __future__ import annotations
+
+from hal import SensorSample
+
+from daemon.config import AxisConfig
+from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
+from daemon.control.gains import control_gains, observer_params
+from daemon.control.observer import CombinedObserver
+from daemon.control.trajectory import MoveLimits, Trajectory, plan_move
+
+
+class AxisControl:
+    __slots__ = ("name", "cfg", "head_area_m2", "rod_area_m2", "limits", "observer", "trajectory",
+                 "controller", "gains", "t_s", "position_m", "error_m", "current_A", "started")
+
+    def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
+                 kind: ControllerKind | None = None) -> None:
+        self.name = name
+        self.cfg = cfg
+        self.head_area_m2 = cfg.mechanics.head_area_m2
+        self.rod_area_m2 = cfg.mechanics.rod_area_m2
+        self.limits = MoveLimits(cfg.limits.velocity_m_per_s, cfg.limits.accel_m_per_s2,
+                                 cfg.limits.soft_min_m, cfg.limits.soft_max_m)
+        self.observer = CombinedObserver(observer_params(cfg, sample_period_s))
+        self.trajectory = Trajectory.hold(0.0, 0.0)
+        kind = kind or cfg.controller.kind
+        self.gains = {k: control_gains(cfg, k, sample_period_s) for k in ControllerKind}
+        self.controller = TrackingController(self.gains[kind])
+        self.t_s = 0.0
+        self.position_m = 0.0
+        self.error_m = 0.0
+        self.current_A = 0.0
+        self.started = False
+
+    # -- commands (off the per-tick path, or once per accepted target) ------------------------------
+    @property
+    def kind(self) -> ControllerKind:
+        return self.controller.gains.kind
+
+    def select(self, kind: ControllerKind) -> None:
+        """Switch control law. Bumpless enough: neither law has an integrator to wind up."""
+        self.controller.gains = self.gains[kind]
+
+    def set_gains(self, gains: ControlGains) -> None:
+        """Run explicit gains (gain search, commissioning)."""
+        self.gains[gains.kind] = gains
+        self.controller.gains = gains
+
+    def start(self, sample: SensorSample, t_s: float) -> None:
+        """Initialise the observer on a valid sample and hold where the axis is."""
+        self.observer.reset(sample.position_m, sample.t_s, sample.seq)
+        self.trajectory = Trajectory.hold(t_s, sample.position_m)
+        self.trajectory.evaluate(t_s)
+        self.position_m = sample.position_m
+        self.t_s = t_s
+        self.started = True
+
+    def plan(self, target_m: float, t_s: float, duration_s: float | None = None) -> Trajectory:
+        """Plan (do not start) a move from the desired state at ``t_s`` (raises TrajectoryError).
+
+        Planning costs milliseconds, so the daemon plans off the tick and hands the result over.
+        """
+        probe = self.trajectory
+        probe.evaluate(t_s)
+        return plan_move(t_s, probe.position_m, probe.velocity_m_per_s, probe.accel_m_per_s2, target_m,
+                         self.limits, duration_s, current=probe)
+
+    def follow(self, trajectory: Trajectory) -> None:
+        """Switch the reference (a single reference swap: the tick sees the old or the new one)."""
+        self.trajectory = trajectory
+
+    def move_to(self, target_m: float, t_s: float, duration_s: float | None = None) -> Trajectory:
+        """Plan and start; a rejected target raises and leaves the running move untouched."""
+        new = self.plan(target_m, t_s, duration_s)
+        self.trajectory = new
+        return new
+
+    def hold(self, t_s: float) -> None:
+        """Stop following the move: hold the current desired position (replans to rest smoothly)."""
+        seg = self.trajectory
+        seg.evaluate(t_s)
+        if seg.velocity_m_per_s == 0.0 and seg.accel_m_per_s2 == 0.0:
+            return
+        # Bring the reference to rest with the planning limits, wherever that ends.
+        stop = seg.position_m + seg.velocity_m_per_s * abs(seg.velocity_m_per_s) / (2.0 * self.limits.accel_m_per_s2)
+        stop = min(max(stop, self.limits.min_position_m), self.limits.max_position_m)
+        self.trajectory = plan_move(t_s, seg.position_m, seg.velocity_m_per_s, seg.accel_m_per_s2, stop,
+                                    self.limits)
+
+    @property
+    def moving(self) -> bool:
+        return self.t_s < self.trajectory.t_end_s
+
+    # -- the per-tick step ----------------------------------------------------------------------
+    def step(self, sample: SensorSample, t_s: float) -> float:
+        """One control period. ``t_s`` is the tick time on the loop's clock."""
+        self.t_s = t_s
+        self.position_m = x = sample.position_m
+        # Actuator force from the two chamber pressures (eq. 1: F_a = p_h*A_h - p_r*A_r).
+        f_a = sample.p_head_Pa * self.head_area_m2 - sample.p_rod_Pa * self.rod_area_m2
+        obs = self.observer
+        obs.update(x, f_a, sample.t_s, sample.seq)
+        traj = self.trajectory
+        traj.evaluate(t_s)
+        self.error_m = traj.position_m - x
+        self.current_A = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
+                                                 x, obs.velocity_m_per_s, obs.accel_m_per_s2)
+        return self.current_A

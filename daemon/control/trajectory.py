@@ -1,0 +1,231 @@
+"""Quintic trajectories (paper section VI-D, after Andersson [24]).
+
+A quintic polynomial is the lowest order that meets position, velocity and acceleration at both
+ends, so jerk stays finite and the valve is not kicked. Rest-to-rest moves of distance D in time T
+peak at 1.875*D/T velocity and 5.774*D/T^2 acceleration (at t = T/2 and t = T*(1/2 -/+ sqrt(3)/6)),
+which fixes T from the axis's limits. A new target during a move replans from the current *desired*
+state (never the measured one, so the reference stays continuous) to the new target at rest.
+
+``QuinticSegment.evaluate`` is called every tick: plain floats, no allocation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: Peak |v| of a rest-to-rest quintic is PEAK_VELOCITY_FACTOR * D / T.
+PEAK_VELOCITY_FACTOR = 1.875
+#: Peak |a| of a rest-to-rest quintic is PEAK_ACCEL_FACTOR * D / T^2 (10*sqrt(3)/3).
+PEAK_ACCEL_FACTOR = 10.0 * math.sqrt(3.0) / 3.0
+
+
+class TrajectoryError(ValueError):
+    """A requested move cannot be planned inside the limits."""
+
+
+def rest_to_rest_duration_s(distance_m: float, v_max_m_per_s: float, a_max_m_per_s2: float,
+                            min_duration_s: float = 0.0) -> float:
+    """Shortest T for which a rest-to-rest quintic over ``distance_m`` respects both limits."""
+    if v_max_m_per_s <= 0.0 or a_max_m_per_s2 <= 0.0:
+        raise TrajectoryError("velocity and acceleration limits must be positive")
+    d = abs(distance_m)
+    t_v = PEAK_VELOCITY_FACTOR * d / v_max_m_per_s
+    t_a = math.sqrt(PEAK_ACCEL_FACTOR * d / a_max_m_per_s2)
+    return max(t_v, t_a, min_duration_s)
+
+
+@dataclass(slots=True)
+class QuinticSegment:
+    """p(t) = sum c_k (t - t0)^k, k = 0..5, on [t0, t0 + T]; held at the end state afterwards."""
+
+    t0_s: float = 0.0
+    duration_s: float = 0.0
+    c0: float = 0.0
+    c1: float = 0.0
+    c2: float = 0.0
+    c3: float = 0.0
+    c4: float = 0.0
+    c5: float = 0.0
+    end_position_m: float = 0.0
+    end_velocity_m_per_s: float = 0.0
+    end_accel_m_per_s2: float = 0.0
+    # Outputs of the last evaluate(), read by the controller and telemetry.
+    position_m: float = 0.0
+    velocity_m_per_s: float = 0.0
+    accel_m_per_s2: float = 0.0
+
+    @classmethod
+    def plan(cls, t0_s: float, duration_s: float,
+             p0: float, v0: float, a0: float, p1: float, v1: float = 0.0, a1: float = 0.0) -> QuinticSegment:
+        """General boundary conditions (position, velocity, acceleration at both ends)."""
+        seg = cls()
+        seg.set(t0_s, duration_s, p0, v0, a0, p1, v1, a1)
+        return seg
+
+    def set(self, t0_s: float, duration_s: float,
+            p0: float, v0: float, a0: float, p1: float, v1: float = 0.0, a1: float = 0.0) -> None:
+        if not duration_s > 0.0:
+            # A zero-length segment is a hold at p1 (used for "stay where you are").
+            self.t0_s, self.duration_s = t0_s, 0.0
+            self.c0, self.c1, self.c2, self.c3, self.c4, self.c5 = p1, 0.0, 0.0, 0.0, 0.0, 0.0
+        else:
+            T = duration_s
+            T2, T3, T4, T5 = T * T, T ** 3, T ** 4, T ** 5
+            h = p1 - p0
+            # Closed-form solution of the 6x6 boundary-value system.
+            self.c0, self.c1, self.c2 = p0, v0, 0.5 * a0
+            self.c3 = (20.0 * h - (8.0 * v1 + 12.0 * v0) * T - (3.0 * a0 - a1) * T2) / (2.0 * T3)
+            self.c4 = (-30.0 * h + (14.0 * v1 + 16.0 * v0) * T + (3.0 * a0 - 2.0 * a1) * T2) / (2.0 * T4)
+            self.c5 = (12.0 * h - 6.0 * (v1 + v0) * T - (a0 - a1) * T2) / (2.0 * T5)
+            self.t0_s, self.duration_s = t0_s, T
+        self.end_position_m, self.end_velocity_m_per_s, self.end_accel_m_per_s2 = p1, v1, a1
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t0_s + self.duration_s
+
+    def evaluate(self, t_s: float) -> None:
+        """Set position/velocity/acceleration at ``t_s`` (clamped to the segment; extrapolates the end state linearly when v1 != 0)."""
+        tau = t_s - self.t0_s
+        if tau <= 0.0:
+            tau = 0.0
+        elif tau >= self.duration_s:
+            over = tau - self.duration_s
+            self.position_m = self.end_position_m + self.end_velocity_m_per_s * over
+            self.velocity_m_per_s = self.end_velocity_m_per_s
+            self.accel_m_per_s2 = self.end_accel_m_per_s2 if self.end_velocity_m_per_s else 0.0
+            return
+        c1, c2, c3, c4, c5 = self.c1, self.c2, self.c3, self.c4, self.c5
+        self.position_m = self.c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        self.velocity_m_per_s = c1 + tau * (2.0 * c2 + tau * (3.0 * c3 + tau * (4.0 * c4 + tau * 5.0 * c5)))
+        self.accel_m_per_s2 = 2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5))
+
+    def extrema(self, samples: int = 200) -> tuple[float, float, float, float]:
+        """(min position, max position, max |v|, max |a|) over the segment, by dense sampling.
+
+        Used only when planning (off the per-tick path). 200 samples bound the error on a quintic's
+        extrema far below the sensor resolution for any move this machine makes.
+        """
+        if self.duration_s <= 0.0:
+            return self.c0, self.c0, 0.0, 0.0
+        pmin = pmax = self.c0
+        vmax = amax = 0.0
+        saved = (self.position_m, self.velocity_m_per_s, self.accel_m_per_s2)
+        for k in range(samples + 1):
+            self.evaluate(self.t0_s + self.duration_s * k / samples)
+            pmin = min(pmin, self.position_m)
+            pmax = max(pmax, self.position_m)
+            vmax = max(vmax, abs(self.velocity_m_per_s))
+            amax = max(amax, abs(self.accel_m_per_s2))
+        self.position_m, self.velocity_m_per_s, self.accel_m_per_s2 = saved
+        return pmin, pmax, vmax, amax
+
+
+@dataclass(slots=True)
+class MoveLimits:
+    velocity_m_per_s: float
+    accel_m_per_s2: float
+    min_position_m: float
+    max_position_m: float
+    min_duration_s: float = 0.0
+
+
+class Trajectory:
+    """The reference the loop follows: one quintic, or a stop quintic then a rest-to-rest quintic.
+
+    Same read interface as ``QuinticSegment`` (``evaluate`` then ``position_m`` ...), so the tick
+    does not care which. ``evaluate`` allocates nothing.
+    """
+
+    __slots__ = ("first", "second", "position_m", "velocity_m_per_s", "accel_m_per_s2")
+
+    def __init__(self, first: QuinticSegment, second: QuinticSegment | None = None) -> None:
+        self.first = first
+        self.second = second
+        self.position_m = first.c0
+        self.velocity_m_per_s = 0.0
+        self.accel_m_per_s2 = 0.0
+
+    @classmethod
+    def hold(cls, t_s: float, position_m: float) -> Trajectory:
+        return cls(QuinticSegment.plan(t_s, 0.0, position_m, 0.0, 0.0, position_m))
+
+    @property
+    def t_end_s(self) -> float:
+        return (self.second or self.first).t_end_s
+
+    @property
+    def target_m(self) -> float:
+        return (self.second or self.first).end_position_m
+
+    def active_segment(self, t_s: float) -> QuinticSegment:
+        return self.first if (self.second is None or t_s < self.first.t_end_s) else self.second
+
+    def evaluate(self, t_s: float) -> None:
+        seg = self.active_segment(t_s)
+        seg.evaluate(t_s)
+        self.position_m = seg.position_m
+        self.velocity_m_per_s = seg.velocity_m_per_s
+        self.accel_m_per_s2 = seg.accel_m_per_s2
+
+
+def _inside(seg: QuinticSegment, v_lim: float, a_lim: float, limits: MoveLimits) -> bool:
+    pmin, pmax, vmax, amax = seg.extrema(100)
+    return (vmax <= v_lim and amax <= a_lim
+            and pmin >= limits.min_position_m - 1e-9 and pmax <= limits.max_position_m + 1e-9)
+
+
+def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, limits: MoveLimits,
+              duration_s: float | None = None, current: Trajectory | None = None) -> Trajectory:
+    """Plan from (p0, v0, a0) at ``t0_s`` to ``target_m`` at rest, inside ``limits``.
+
+    From rest the shortest admissible duration is exact (``rest_to_rest_duration_s``). From a moving
+    state (replanning) no closed form exists, and admissibility is not monotonic in T (a longer move
+    from a fast state overshoots further), so durations on a geometric grid from well below the
+    rest-to-rest time upward are tried and the shortest admissible one is taken. When no single
+    quintic fits (a target behind a fast move, near a limit), the axis is first brought to rest
+    with a smooth stop quintic (distance v0*T/2 + a0*T^2/12, the cubic velocity ramp to rest) and then
+    moved rest-to-rest. Failing that (a fast move ending right at a soft limit), the running move
+    ``current``, which is admissible and ends at rest, is finished first. ``duration_s`` asks for a longer move than the limits need (never a
+    shorter one). Costs up to a few milliseconds: plan off the per-tick path.
+    Raises ``TrajectoryError``.
+    """
+    if not (limits.min_position_m <= target_m <= limits.max_position_m):
+        raise TrajectoryError(
+            f"target {target_m:.6f} m outside [{limits.min_position_m:.6f}, {limits.max_position_m:.6f}] m")
+    t_rr = rest_to_rest_duration_s(target_m - p0, limits.velocity_m_per_s, limits.accel_m_per_s2,
+                                   limits.min_duration_s)
+    if v0 == 0.0 and a0 == 0.0:
+        return Trajectory(QuinticSegment.plan(t0_s, max(t_rr, duration_s or 0.0), p0, 0.0, 0.0, target_m))
+    # A replanned move may not exceed the limits further than the state it starts from already does.
+    v_lim = max(limits.velocity_m_per_s, abs(v0)) * (1 + 1e-6)
+    a_lim = max(limits.accel_m_per_s2, abs(a0)) * (1 + 1e-6)
+    seg = QuinticSegment()
+    T = max(0.25 * t_rr, limits.min_duration_s, duration_s or 0.0, 0.01)
+    for _ in range(60):
+        seg.set(t0_s, T, p0, v0, a0, target_m)
+        if _inside(seg, v_lim, a_lim, limits):
+            return Trajectory(seg)
+        T *= 1.08
+    # Stop first, then go.
+    stop = QuinticSegment()
+    T = max(1.5 * abs(v0) / limits.accel_m_per_s2, 0.01)
+    for _ in range(40):
+        # Distance of the cubic velocity ramp from (v0, a0) to rest in T: v0*T/2 + a0*T^2/12.
+        stop.set(t0_s, T, p0, v0, a0, p0 + 0.5 * v0 * T + a0 * T * T / 12.0)
+        if _inside(stop, v_lim, a_lim, limits):
+            p_stop = stop.end_position_m
+            t_go = rest_to_rest_duration_s(target_m - p_stop, limits.velocity_m_per_s, limits.accel_m_per_s2,
+                                           limits.min_duration_s)
+            if duration_s is not None:
+                t_go = max(t_go, duration_s - T)
+            return Trajectory(stop, QuinticSegment.plan(stop.t_end_s, t_go, p_stop, 0.0, 0.0, target_m))
+        T *= 1.08
+    if current is not None:
+        active = current.active_segment(t0_s)
+        p_end = active.end_position_m
+        t_go = rest_to_rest_duration_s(target_m - p_end, limits.velocity_m_per_s, limits.accel_m_per_s2,
+                                       limits.min_duration_s)
+        return Trajectory(active, QuinticSegment.plan(active.t_end_s, t_go, p_end, 0.0, 0.0, target_m))
+    raise TrajectoryError("cannot bring the axis to rest inside the soft limits from its current desired state")

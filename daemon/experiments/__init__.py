@@ -1,0 +1,1 @@
+"""Experiments that run the control core against a HAL backend and record every signal."""

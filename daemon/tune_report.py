@@ -1,0 +1,61 @@
+"""``hydrotrack tune``: the designed and effective gains per axis, as a table like the paper's Table II."""
+
+from __future__ import annotations
+
+from daemon.config import DaemonConfig
+from daemon.control.gains import pole_report
+
+# What the paper's Table II and section VI state (DESIGN section 3); None where the paper gives none.
+PAPER = {
+    "pd_k1": 1.0e4, "pd_k2": 110.0, "wn": 100.0, "zeta": 0.7, "kv": 500.0, "k": 1200.0, "mu": 1.5, "dv": 0.02,
+}
+
+
+def tune_report(cfg: DaemonConfig) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for name, axis in cfg.axes.items():
+        r = pole_report(axis, cfg.sample_period_s)
+        r["design_inputs"] = axis.design.model_dump()
+        out[name] = r
+    return out
+
+
+def _fmt(v: float | None, spec: str = ".4g") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def format_tune(report: dict[str, object]) -> str:
+    lines: list[str] = []
+    for name, r in report.items():
+        d, afc, pd, obs, poles = r["designed"], r["afc"], r["pd"], r["observer"], r["poles"]
+        di = r["design_inputs"]
+        rows = [
+            ("PD", "K1 proportional gain", "mA/m", PAPER["pd_k1"], None, pd["k1_A_per_m"] * 1e3),
+            ("PD", "K2 derivative gain", "mA/(m/s)", PAPER["pd_k2"], None, pd["k2_A_per_m_per_s"] * 1e3),
+            ("AFC", "omega_n", "rad/s", PAPER["wn"], di["natural_frequency_rad_s"], None),
+            ("AFC", "zeta", "-", PAPER["zeta"], di["damping_ratio"], None),
+            ("AFC", "K1 (eq. 27)", "mA/m", None, d["k1_A_per_m"] * 1e3, afc["k1_A_per_m"] * 1e3),
+            ("AFC", "K2 (eq. 27)", "mA/(m/s)", None, d["k2_A_per_m_per_s"] * 1e3, afc["k2_A_per_m_per_s"] * 1e3),
+            ("AFC", "K3 (eq. 28)", "mA/(m/s^2)", None, d["k3_A_per_m_per_s2"] * 1e3, afc["k3_A_per_m_per_s2"] * 1e3),
+            ("OBS", "k_v velocity filter", "rad/s", PAPER["kv"], d["velocity_gain_rad_s"], obs["velocity_gain_rad_s"]),
+            ("OBS", "k friction (eq. 14/31)", "N(s/m)^mu", PAPER["k"], d["friction_gain"], obs["friction_gain"]),
+            ("OBS", "mu", "-", PAPER["mu"], d["friction_exponent"], obs["friction_exponent"]),
+            ("OBS", "D_v threshold velocity", "m/s", PAPER["dv"], d["threshold_velocity_m_per_s"],
+             obs["threshold_velocity_m_per_s"]),
+            ("DB", "i_th (eq. 34)", "mA", None, None, r["threshold_current_A"] * 1e3),
+        ]
+        lines.append(f"axis {name}: parameters of the two controllers (cf. paper Table II)")
+        lines.append(f"  {'':4s}{'parameter':26s}{'unit':12s}{'paper':>10s}{'designed':>12s}{'in use':>12s}")
+        for grp, label, unit, paper, designed, used in rows:
+            lines.append(f"  {grp:4s}{label:26s}{unit:12s}{_fmt(paper):>10s}{_fmt(designed):>12s}{_fmt(used):>12s}")
+        (p1r, p1i), (p2r, p2i) = poles["closed_loop_rad_s"]
+        lines.append("  poles (rad/s):")
+        lines.append(f"    closed loop, K3 s^2 + K2 s + K1 = 0 (eq. 30): {p1r:.1f} {p1i:+.1f}j, {p2r:.1f} {p2i:+.1f}j")
+        lines.append(f"    velocity observer:                           {poles['velocity_observer_rad_s']:.1f}")
+        lines.append(f"    friction observer (eq. 14, design move):     {poles['friction_observer_rad_s']:.1f}"
+                     f"   (mean |v_d|^(mu-1) = {d['mean_speed_pow']:.4f})")
+        for key in ("afc", "pd"):
+            if r[key]["note"]:
+                lines.append(f"  note ({key}): {r[key]['note']}")
+        lines.append("")
+    return "\n".join(lines)

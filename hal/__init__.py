@@ -1,0 +1,26 @@
+"""Hardware abstraction layer: the contract between the daemon and whatever reaches the machine.
+
+Imports nothing from ``daemon`` or ``plant_emulator`` (dependency direction daemon -> hal <- plant_emulator).
+"""
+
+from hal.backend import HalBackend
+from hal.calibration import AxisCalibration
+from hal.errors import HalConfigError, HalError, HalLinkError, HalOpenError, HalStateError
+from hal.registry import available, backend_class, create, register
+from hal.sample import SensorSample, ValveCommand
+
+__all__ = [
+    "AxisCalibration",
+    "HalBackend",
+    "HalConfigError",
+    "HalError",
+    "HalLinkError",
+    "HalOpenError",
+    "HalStateError",
+    "SensorSample",
+    "ValveCommand",
+    "available",
+    "backend_class",
+    "create",
+    "register",
+]

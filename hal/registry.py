@@ -1,0 +1,71 @@
+"""Pick a backend by name, the way ``can.Bus(interface=...)`` picks an interface.
+
+A backend registers itself either by calling ``register()`` at import time or, for backends that
+live in another package, through the ``hydrotrack.hal`` entry-point group (``plant_emulator``
+declares ``embedded`` there), so ``hal`` never imports the packages that implement it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from importlib import import_module
+from importlib.metadata import entry_points
+from typing import Any
+
+from hal.backend import HalBackend
+from hal.errors import HalConfigError
+
+ENTRY_POINT_GROUP = "hydrotrack.hal"
+
+_BACKENDS: dict[str, type[HalBackend]] = {}
+
+
+def register(name: str, cls: type[HalBackend]) -> None:
+    """Make ``cls`` available as backend ``name``. Re-registering the same class is harmless."""
+    existing = _BACKENDS.get(name)
+    if existing is not None and existing is not cls:
+        raise HalConfigError(f"HAL backend name {name!r} already taken by {existing.__qualname__}")
+    _BACKENDS[name] = cls
+
+
+def _from_entry_points(name: str) -> type[HalBackend] | None:
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            cls = ep.load()
+            register(name, cls)
+            return cls
+    return None
+
+
+def _from_builtins(name: str) -> type[HalBackend] | None:
+    """Built-in backends in ``hal/backends/`` register themselves on import; import on first use."""
+    if name.isidentifier():
+        try:
+            import_module(f"hal.backends.{name}")
+        except ModuleNotFoundError as err:
+            if err.name not in (f"hal.backends.{name}", "hal.backends"):
+                raise  # the backend module exists but one of its own imports is missing
+    return _BACKENDS.get(name)
+
+
+def available() -> list[str]:
+    names = set(_BACKENDS)
+    names.update(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    return sorted(names)
+
+
+def backend_class(name: str) -> type[HalBackend]:
+    cls = _BACKENDS.get(name) or _from_entry_points(name) or _from_builtins(name)
+    if cls is None:
+        raise HalConfigError(f"unknown HAL backend {name!r}; available: {', '.join(available()) or 'none'}")
+    return cls
+
+
+def create(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
+    """Construct (not open) the backend called ``name``."""
+    return backend_class(name)(axes, options, sample_period_s)
+
+
+def load_module(path: str) -> None:
+    """Import a module that registers backends (``hal.backends.foo``): used by tests and plug-ins."""
+    import_module(path)

@@ -1,0 +1,155 @@
+"""The ``embedded`` HAL backend: the plant runs inside the daemon's process, in lockstep.
+
+Each ``write()`` advances every axis's plant by exactly ``sample_period_s`` with that axis's command
+(zero-order hold) and then samples the sensors, so ``read()`` after a ``write()`` returns the
+measurement at the new simulated instant. Options:
+
+- ``plant_config``: path of the plant TOML, or None for the repository's ``config/plant.toml``
+- ``plant_set``: list of ``"section.key=value"`` overrides
+- ``seed``: int, axis i uses ``seed + i`` (default: the params' seed)
+- ``initial_position_m``: float for every axis, or a mapping axis name -> float
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import hal
+from hal.calibration import AxisCalibration
+from hal.errors import HalConfigError, HalOpenError
+from hal.sample import SensorSample, ValveCommand
+from plant_emulator.model import AxisPlant
+from plant_emulator.params import PlantConfigError, load_plant_params
+
+_OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"})
+
+
+class EmbeddedBackend(hal.HalBackend):
+    name: ClassVar[str] = "embedded"
+    lockstep: ClassVar[bool] = True
+
+    def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
+        super().__init__(axes, options, sample_period_s)
+        unknown = set(self.options) - _OPTIONS
+        if unknown:
+            raise HalConfigError(
+                f"embedded backend: unknown option(s) {sorted(unknown)}; known: {sorted(_OPTIONS)}")
+        plant_set = self.options.get("plant_set") or ()
+        if isinstance(plant_set, str):
+            plant_set = [plant_set]
+        self._plant_set = tuple(plant_set)
+        self.plants: tuple[AxisPlant, ...] = ()
+        self._samples: tuple[SensorSample, ...] = ()
+        self._currents: list[float] = [0.0] * len(self.axes)
+        self._safe = False
+        self._closed = False
+
+    def _initial_position(self, axis: str) -> float | None:
+        ip = self.options.get("initial_position_m")
+        if ip is None:
+            return None
+        if isinstance(ip, Mapping):
+            v = ip.get(axis)
+            return None if v is None else float(v)
+        return float(ip)
+
+    def open(self) -> None:
+        if self.is_open:
+            return
+        if self._closed:
+            raise HalOpenError("embedded backend: cannot reopen a closed backend")
+        try:
+            params = load_plant_params(self.options.get("plant_config"), self._plant_set)
+        except PlantConfigError as err:
+            raise HalConfigError(str(err)) from None
+        base_seed = int(self.options.get("seed", params.seed))
+        try:
+            self.plants = tuple(
+                AxisPlant(params, seed=base_seed + i, initial_position_m=self._initial_position(ax))
+                for i, ax in enumerate(self.axes)
+            )
+        except ValueError as err:
+            raise HalConfigError(f"embedded backend: {err}") from None
+        self._samples = tuple(SensorSample(axis=ax) for ax in self.axes)
+        self._currents = [0.0] * len(self.axes)
+        self.is_open = True
+        self._safe = False
+        for plant, sample in zip(self.plants, self._samples):
+            self._fill(plant, sample)
+
+    @staticmethod
+    def _fill(plant: AxisPlant, sample: SensorSample) -> None:
+        m = plant.measure()
+        cal = plant.calibration
+        sample.seq += 1
+        sample.t_s = plant.time_s
+        sample.position_counts = m.position_counts
+        sample.p_head_counts = m.p_head_counts
+        sample.p_rod_counts = m.p_rod_counts
+        sample.position_m = cal.position_m(m.position_counts)
+        sample.p_head_Pa = cal.pressure_Pa(m.p_head_counts)
+        sample.p_rod_Pa = cal.pressure_Pa(m.p_rod_counts)
+        sample.position_valid = m.position_valid
+        sample.p_head_valid = m.p_head_valid
+        sample.p_rod_valid = m.p_rod_valid
+        sample.valve_failsafe = False
+
+    def read(self) -> Sequence[SensorSample]:
+        self._require_open()
+        return self._samples
+
+    def write(self, commands: Sequence[ValveCommand]) -> None:
+        self._require_open()
+        if len(commands) != len(self.axes):
+            raise HalConfigError(f"embedded backend: {len(commands)} commands for {len(self.axes)} axes")
+        currents = self._currents
+        for k, cmd in enumerate(commands):
+            currents[k] = float(cmd.current_A)
+        self._safe = False
+        self._advance()
+
+    def tick(self) -> None:
+        """Advance one period with the held currents (0 A after ``safe()``): lockstep time passing
+        without a new command, e.g. while the daemon holds the valves safe."""
+        self._require_open()
+        self._advance()
+
+    def _advance(self) -> None:
+        dt = self.sample_period_s
+        currents = self._currents
+        for k, plant in enumerate(self.plants):
+            plant.step(currents[k], dt)
+            self._fill(plant, self._samples[k])
+
+    def safe(self) -> None:
+        """Hold 0 A from now on (the valve's safe output); the next ``write()`` resumes commands."""
+        self._safe = True
+        for k in range(len(self._currents)):
+            self._currents[k] = 0.0
+
+    def close(self) -> None:
+        if self.is_open:
+            self.safe()
+            self.is_open = False
+        self._closed = True
+
+    def calibration(self, axis: str) -> AxisCalibration:
+        try:
+            k = self.axes.index(axis)
+        except ValueError:
+            raise HalConfigError(f"embedded backend: unknown axis {axis!r}") from None
+        if self.plants:
+            return self.plants[k].calibration
+        params = load_plant_params(self.options.get("plant_config"), self._plant_set)
+        s = params.sensors
+        return AxisCalibration(position_resolution_m=s.position_resolution_m,
+                               pressure_full_scale_Pa=s.pressure_full_scale_Pa,
+                               pressure_span_counts=s.pressure_span_counts)
+
+    @property
+    def is_safe(self) -> bool:
+        return self._safe
+
+
+hal.register("embedded", EmbeddedBackend)

@@ -1,0 +1,151 @@
+"""The combined observer (paper section IV) against hand-worked values and a synthetic plant.
+
+The synthetic plant is inverse dynamics: a prescribed sinusoidal motion x(t) and the applied force
+that produces it against pure Coulomb friction, F_a = M*x'' + a*sgn(x'). The observer sees the
+position quantised like the Temposonics (25 um) and F_a, exactly as it sees the real machine.
+"""
+
+import math
+
+import pytest
+
+from daemon.control.observer import CombinedObserver, ObserverParams, friction_decay, friction_pole_rad_s
+
+M = 25.0
+DT = 1e-3
+
+
+def params(**kw):
+    base = dict(mass_kg=M, velocity_gain_rad_s=400.0, friction_gain=20000.0, friction_exponent=1.5,
+                threshold_velocity_m_per_s=0.02, sample_period_s=DT)
+    base.update(kw)
+    return ObserverParams(**base)
+
+
+def sinusoid(amplitude_m=0.04, period_s=1.0, coulomb_N=200.0, seconds=3.0, quantum_m=25e-6):
+    w = 2 * math.pi / period_s
+    for k in range(int(seconds / DT)):
+        t = k * DT
+        x = 0.15 + amplitude_m * math.sin(w * t)
+        v = amplitude_m * w * math.cos(w * t)
+        a = -amplitude_m * w * w * math.sin(w * t)
+        f_a = M * a + coulomb_N * (1.0 if v > 0 else -1.0)
+        yield k, t, round(x / quantum_m) * quantum_m, v, a, f_a
+
+
+def test_euler_step_worked_values():
+    """One update by hand: x_f, v_hat, Friedland-Park z, lam and acc_hat (eqs. 8-10, 15-18)."""
+    p = params(velocity_gain_rad_s=500.0, friction_gain=1000.0)
+    obs = CombinedObserver(p)
+    obs.reset(0.1, 0.0, 0)
+    obs.z = 50.0
+    obs.update(0.1001, 300.0, DT, 1)
+    # Velocity filter: v_hat = k_v*(x - x_f) = 500*1e-4 = 0.05 m/s; x_f += 0.5*1e-4.
+    assert obs.velocity_m_per_s == pytest.approx(0.05)
+    assert obs.filtered_position_m == pytest.approx(0.10005)
+    # a_hat before = z - k|v|^1.5 = 50 - 1000*0.05^1.5; g = k*mu*|v|^0.5/M.
+    a_before = 50.0 - 1000.0 * 0.05 ** 1.5
+    g = 1000.0 * 1.5 * 0.05 ** 0.5 / M
+    z = 50.0 + g * DT * (300.0 - a_before)
+    a_hat = z - 1000.0 * 0.05 ** 1.5
+    assert obs.z == pytest.approx(z)
+    assert obs.coulomb_param_N == pytest.approx(a_hat)
+    assert obs.coulomb_friction_N == pytest.approx(a_hat)
+    w = (300.0 - a_hat) / M
+    assert obs.w_m_per_s2 == pytest.approx(w)
+    # |v_hat| = 0.05 > D_v: lam = 0, acc_hat = w, F_net = F_c_hat.
+    assert obs.static_weight == 0.0
+    assert obs.accel_m_per_s2 == pytest.approx(w)
+
+
+def test_static_friction_interpolation_inside_threshold():
+    obs = CombinedObserver(params())
+    obs.reset(0.1, 0.0, 0)
+    obs.update(0.1 + 0.01 / 400 / 1.0, 500.0, DT, 1)  # v_hat = 0.01 m/s = D_v/2
+    assert obs.velocity_m_per_s == pytest.approx(0.01)
+    assert obs.static_weight == pytest.approx(0.5)
+    assert obs.net_friction_N == pytest.approx(0.5 * 500.0 + 0.5 * obs.coulomb_friction_N)
+    assert obs.accel_m_per_s2 == pytest.approx(0.5 * obs.w_m_per_s2)
+    # At rest the whole applied force is static friction: no acceleration (eq. 18 with lam = 1).
+    obs2 = CombinedObserver(params())
+    obs2.reset(0.1, 0.0, 0)
+    obs2.update(0.1, 800.0, DT, 1)
+    assert obs2.static_weight == 1.0 and obs2.accel_m_per_s2 == 0.0
+
+
+@pytest.mark.parametrize("quantum_m, max_rms_accel", [(1e-12, 0.6), (25e-6, 1.5)])
+def test_converges_to_known_coulomb_friction_and_estimates_velocity(quantum_m, max_rms_accel):
+    """With an ideal sensor the acceleration estimate is good; with the 25 um quantum it is noisy,
+    since a_hat = z - k|v_hat|^mu passes velocity noise through k*mu*|v|^(mu-1) (the paper's Fig. 17(c)
+    shows the same high-frequency content), but the friction level still converges."""
+    obs = CombinedObserver(params())
+    errs_v, errs_a, est = [], [], []
+    for k, t, xq, v, a, f_a in sinusoid(coulomb_N=200.0, quantum_m=quantum_m):
+        obs.update(xq, f_a, t, k)
+        if t > 1.0 and abs(v) > 0.1:  # away from reversals, after the start transient
+            est.append(obs.coulomb_param_N)
+            errs_v.append(obs.velocity_m_per_s - v)
+            errs_a.append(obs.accel_m_per_s2 - a)
+    mean_est = sum(est) / len(est)
+    assert mean_est == pytest.approx(200.0, rel=0.05)
+    # Velocity filter lag 1/k_v = 2.5 ms on a 0.25 m/s, 1 Hz sinusoid: error ~ v*w/k_v ~ 4 mm/s.
+    rms_v = math.sqrt(sum(e * e for e in errs_v) / len(errs_v))
+    assert rms_v < 0.01
+    rms_a = math.sqrt(sum(e * e for e in errs_a) / len(errs_a))
+    assert rms_a < max_rms_accel  # the acceleration amplitude is 0.04*(2 pi)^2 = 1.58 m/s^2
+
+
+def test_convergence_rate_matches_eq_12():
+    """Paper section V-B: reset the friction estimate mid-move; eq. 12 predicts the decay.
+
+    The prediction uses the observer's own |v_hat| (as the paper used recorded data), and the time at
+    which it reaches 0.67 % (ln(1/0.0067) ~ 5 time constants) must match the simulated one within 10 %.
+    """
+    p = params(friction_gain=4000.0)
+    obs = CombinedObserver(p)
+    true_a = 200.0
+    t_reset = 2.05  # just after a velocity reversal: a whole half-period of motion ahead
+    speeds, errors = [], []
+    for k, t, xq, v, a, f_a in sinusoid(amplitude_m=0.04, period_s=1.0, coulomb_N=true_a, seconds=2.5):
+        if abs(t - t_reset) < DT / 2:
+            obs.set_friction_estimate(0.0)
+        obs.update(xq, f_a, t, k)
+        if t >= t_reset:
+            speeds.append(abs(obs.velocity_m_per_s))
+            errors.append(abs(obs.coulomb_param_N - true_a) / true_a)
+    predicted = friction_decay(p.friction_gain, p.friction_exponent, M, speeds, DT)
+    t_pred = next(i for i, e in enumerate(predicted) if e <= 0.0067) * DT
+    t_sim = next(i for i, e in enumerate(errors) if e <= 0.0067) * DT
+    assert t_pred > 0.02  # a meaningful decay, many samples long
+    assert t_sim == pytest.approx(t_pred, rel=0.10)
+    # And eq. 14's pole gives the same order of time constant.
+    pole = friction_pole_rad_s(p.friction_gain, p.friction_exponent, M, speeds[: int(t_pred / DT)])
+    assert 5.0 / pole == pytest.approx(t_pred, rel=0.25)
+
+
+def test_stale_sample_holds_estimates_and_counts():
+    obs = CombinedObserver(params())
+    obs.reset(0.1, 0.0, 0)
+    obs.update(0.1001, 300.0, DT, 1)
+    v = obs.velocity_m_per_s
+    obs.update(0.5, 9999.0, 2 * DT, 1)  # same seq: not a new measurement
+    assert obs.velocity_m_per_s == v and obs.stale_ticks == 1
+
+
+def test_late_sample_integrates_the_measured_interval():
+    """A sample 3 ms after the previous one is one 3 ms step, not a 1 ms step (capped at k_v*dt = 1)."""
+    a = CombinedObserver(params(velocity_gain_rad_s=200.0))
+    a.reset(0.1, 0.0, 0)
+    a.update(0.1003, 0.0, 3 * DT, 1)
+    assert a.dt_used_s == pytest.approx(3 * DT)
+    assert a.velocity_m_per_s == pytest.approx(200.0 * 0.0003)
+    assert a.filtered_position_m == pytest.approx(0.1 + 0.6 * 0.0003)
+    b = CombinedObserver(params(velocity_gain_rad_s=500.0))
+    b.reset(0.1, 0.0, 0)
+    b.update(0.1003, 0.0, 3 * DT, 1)  # k_v*dt = 1.5 -> capped to a deadbeat step: v = dx/dt
+    assert b.velocity_m_per_s == pytest.approx(0.1)
+    assert b.filtered_position_m == pytest.approx(0.1003)
+    c = CombinedObserver(params())
+    c.reset(0.1, 0.0, 0)
+    c.update(0.1, 0.0, 1.0, 1)  # a 1 s gap is capped at max_dt_s
+    assert c.dt_used_s == pytest.approx(c.p.max_dt_s)
