@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from bench import BenchOptions, benchmark
+
 
 def integrator(seconds: float = 2.0) -> dict[str, float]:
     from scipy.integrate import solve_ivp
@@ -100,6 +102,14 @@ def format_report(r: dict[str, dict[str, float]]) -> str:
         f"  one axis, plant only               {f['one_axis_plant_only_rt_factor']:.1f}x real time",
         f"  controller step, two axes (mean)   {f['controller_step_two_axes_mean_us']:.1f} us",
     ])
+
+
+@benchmark("plant")
+def plant_bench(opts: BenchOptions) -> dict:
+    r = run()
+    if not opts.as_json:
+        print(format_report(r), flush=True)
+    return r
 
 
 if __name__ == "__main__":

@@ -103,6 +103,12 @@ def cmd_experiment_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_latency_test(args: argparse.Namespace) -> int:
+    from daemon.loop.latency_test import cli_main
+
+    return cli_main(args.seconds, args.compare_cyclictest, args.json, busy_wait_s=args.busy_wait_us * 1e-6)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hydrotrack", description="electrohydraulic axis controller")
     sub = p.add_subparsers(dest="command", required=True)
@@ -123,6 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
         tp.add_argument("--processes", type=int, default=2)
         tp.add_argument("--json", action="store_true")
         tp.set_defaults(func=cmd_tune_search, kind=kind)
+
+    lt = sub.add_parser("latency-test", help="run the 1 kHz loop with no hardware; print wake latency and compute time")
+    lt.add_argument("--seconds", type=float, default=10.0)
+    lt.add_argument("--compare-cyclictest", action="store_true",
+                    help="alternate with cyclictest (Debian rt-tests) at the same period; print the ratios")
+    lt.add_argument("--busy-wait-us", type=float, default=0.0, help="spin this long before each deadline")
+    lt.add_argument("--json", action="store_true")
+    lt.set_defaults(func=cmd_latency_test)
 
     e = sub.add_parser("experiment", help="run an experiment through a HAL backend")
     esub = e.add_subparsers(dest="experiment", required=True)

@@ -1,0 +1,45 @@
+"""Benchmarks behind ``make bench`` (``python -m bench [name ...]``, default all).
+
+A benchmark is a function ``fn(opts) -> dict`` (JSON-serialisable figures) registered with
+``@benchmark("name")``. ``bench/__main__`` imports every module of this package first, so a new
+benchmark is one new module here with a decorated function; nothing else to edit.
+Timing figures live here, not in tests: tests check behaviour, these measure the machine.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+BENCHMARKS: dict[str, Callable[[BenchOptions], dict]] = {}
+
+
+@dataclass(frozen=True, slots=True)
+class BenchOptions:
+    seconds: float = 20.0  # wall time budget of one benchmark
+    busy_wait_s: float = 0.0
+    as_json: bool = False
+
+
+def benchmark(name: str):
+    def register(fn):
+        if name in BENCHMARKS:
+            raise ValueError(f"benchmark {name!r} registered twice")
+        BENCHMARKS[name] = fn
+        return fn
+
+    return register
+
+
+@benchmark("latency")
+def latency(opts: BenchOptions) -> dict:
+    """1 kHz real-time clock vs cyclictest, alternating slices; see daemon/loop/latency_test.py."""
+    from daemon.loop.latency_test import compare_with_cyclictest, format_report
+    from daemon.loop.rt import setup_realtime
+
+    rt = setup_realtime()
+    result = compare_with_cyclictest(opts.seconds, 0.001, busy_wait_s=opts.busy_wait_s)
+    result["rt"] = rt.as_dict()
+    if not opts.as_json:
+        print(format_report(result), flush=True)
+    return result

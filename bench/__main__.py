@@ -1,0 +1,69 @@
+"""``python -m bench [name ...]``: run the named benchmarks (default all), print figures.
+
+cyclictest (Debian rt-tests) is the yardstick for the latency benchmark: when it is missing and
+we are root with apt-get, it is installed here, so ``make bench`` works on a fresh machine;
+otherwise we say it is missing and the latency benchmark reports our loop alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import pkgutil
+import shutil
+import subprocess
+import sys
+
+import bench
+from bench import BENCHMARKS, BenchOptions
+
+
+def _load_all() -> None:
+    for mod in pkgutil.iter_modules(bench.__path__):
+        if not mod.name.startswith("_"):
+            importlib.import_module(f"bench.{mod.name}")
+
+
+def ensure_cyclictest() -> None:
+    if shutil.which("cyclictest"):
+        return
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        print("cyclictest missing: installing Debian package rt-tests", file=sys.stderr, flush=True)
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        for cmd in (["apt-get", "update", "-qq"], ["apt-get", "install", "-y", "-qq", "rt-tests"]):
+            if subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL).returncode != 0:
+                break
+    if not shutil.which("cyclictest"):
+        print("cyclictest missing (apt-get install rt-tests as root): our loop is measured alone",
+              file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    _load_all()
+    p = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    p.add_argument("names", nargs="*", metavar="name", help=f"benchmarks to run (default all: {', '.join(BENCHMARKS)})")
+    p.add_argument("--seconds", type=float, default=20.0, help="wall time of each benchmark (default 20)")
+    p.add_argument("--busy-wait-us", type=float, default=0.0, help="busy-wait tail of the loop clock")
+    p.add_argument("--json", action="store_true", help="print one JSON object {name: figures}")
+    args = p.parse_args(argv)
+    unknown = [n for n in args.names if n not in BENCHMARKS]
+    if unknown:
+        p.error(f"unknown benchmark(s) {', '.join(unknown)}; known: {', '.join(BENCHMARKS)}")
+    names = args.names or list(BENCHMARKS)
+    if "latency" in names:
+        ensure_cyclictest()
+    opts = BenchOptions(seconds=args.seconds, busy_wait_s=args.busy_wait_us * 1e-6, as_json=args.json)
+    results = {}
+    for name in names:
+        if not args.json:
+            print(f"== {name}", flush=True)
+        results[name] = BENCHMARKS[name](opts)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

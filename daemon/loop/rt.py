@@ -1,0 +1,160 @@
+"""Best-effort real-time setup for the loop thread: try each privilege, report plainly, never raise.
+
+SCHED_FIFO, CPU affinity and mlockall need privileges that a container or a developer's machine
+may refuse; the daemon must run (worse) without them, and say exactly what it got. Each step is
+tried on its own and gives one ``RtItem``: granted or not, and why (errno text for a refusal).
+
+Call it from the loop thread itself: on Linux the scheduler policy, affinity and timer slack set
+with pid 0 belong to the calling thread only, and threads it creates afterwards inherit them, so
+start helper threads (Zenoh, CAN notifier) *before*, or they will compete at the loop's priority.
+
+GC choice: ``gc.freeze()`` moves every object that exists after start-up into a permanent
+generation that no collection traverses again, so a collection costs only what was allocated
+since. We keep the collector *enabled* (thresholds raised for the older generations) rather than
+``gc.disable()``: a tick is meant to create no cycles, but one that does (a caught exception keeps
+a traceback -> frame -> locals cycle) would then leak for the life of the daemon. Young collections
+over post-freeze objects cost microseconds; ``gc_disable=True`` is there for measurements.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+from dataclasses import asdict, dataclass, field
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+PR_SET_TIMERSLACK = 29
+GC_THRESHOLDS = (700, 100, 1000)  # gen0 as default (short, frequent passes); older ones rarer
+
+
+@dataclass(slots=True)
+class RtItem:
+    name: str
+    granted: bool
+    detail: str
+    requested: bool = True  # False: the caller did not ask for it (not a refusal)
+
+
+@dataclass(slots=True)
+class RtReport:
+    items: list[RtItem] = field(default_factory=list)
+
+    def add(self, name: str, granted: bool, detail: str, requested: bool = True) -> None:
+        self.items.append(RtItem(name, granted, detail, requested))
+
+    def granted(self, name: str) -> bool:
+        return any(i.name == name and i.granted for i in self.items)
+
+    def as_dict(self) -> dict:
+        return {"items": [asdict(i) for i in self.items]}
+
+    def format(self) -> str:
+        return "\n".join(f"  {i.name:<12} {_status(i):<9} {i.detail}" for i in self.items)
+
+
+def _status(item: RtItem) -> str:
+    return "granted" if item.granted else ("REFUSED" if item.requested else "not asked")
+
+
+def _errno_text(exc: OSError) -> str:
+    return f"errno {exc.errno} {os.strerror(exc.errno) if exc.errno else exc}"
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+
+
+def _sched_fifo(report: RtReport, priority: int) -> None:
+    try:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        prio = min(max(priority, lo), hi)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        got = os.sched_getscheduler(0) == os.SCHED_FIFO
+        detail = f"SCHED_FIFO priority {os.sched_getparam(0).sched_priority} (asked {priority})"
+        report.add("sched_fifo", got, detail + _rt_throttle_note())
+    except (OSError, AttributeError) as exc:
+        text = _errno_text(exc) if isinstance(exc, OSError) else str(exc)
+        report.add("sched_fifo", False, f"SCHED_FIFO {priority}: {text}; running SCHED_OTHER")
+
+
+def _rt_throttle_note() -> str:
+    try:
+        with open("/proc/sys/kernel/sched_rt_runtime_us") as f:
+            runtime = int(f.read())
+        return "" if runtime < 0 else f"; RT throttling {runtime} us per 1 s period applies"
+    except (OSError, ValueError):
+        return ""
+
+
+def _affinity(report: RtReport, cpus) -> None:
+    try:
+        if cpus is None:
+            report.add("affinity", False, f"allowed CPUs {sorted(os.sched_getaffinity(0))}", requested=False)
+            return
+        os.sched_setaffinity(0, set(cpus))
+        report.add("affinity", True, f"pinned to CPUs {sorted(os.sched_getaffinity(0))}")
+    except (OSError, ValueError, AttributeError) as exc:
+        text = _errno_text(exc) if isinstance(exc, OSError) else str(exc)
+        report.add("affinity", False, f"CPUs {sorted(cpus)}: {text}")
+
+
+def _mlockall(report: RtReport) -> None:
+    try:
+        libc = _libc()
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            report.add("mlockall", True, "MCL_CURRENT|MCL_FUTURE: no page faults to disk for this process")
+        else:
+            err = ctypes.get_errno()
+            report.add("mlockall", False, f"MCL_CURRENT|MCL_FUTURE: errno {err} {os.strerror(err)}")
+    except (OSError, AttributeError) as exc:
+        report.add("mlockall", False, f"libc not reachable through ctypes: {exc}")
+
+
+def _timer_slack(report: RtReport) -> None:
+    """Timer slack (default 50 us) lets the kernel wake a SCHED_OTHER sleeper up to that late to
+    batch wake-ups; 1 ns asks for none. SCHED_FIFO threads get no slack anyway; this is for when
+    FIFO is refused."""
+    try:
+        libc = _libc()
+        if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) == 0:
+            report.add("timer_slack", True, "1 ns (default 50 us)")
+        else:
+            err = ctypes.get_errno()
+            report.add("timer_slack", False, f"prctl(PR_SET_TIMERSLACK): errno {err} {os.strerror(err)}")
+    except (OSError, AttributeError) as exc:
+        report.add("timer_slack", False, f"prctl not reachable through ctypes: {exc}")
+
+
+def _gc(report: RtReport, gc_disable: bool) -> None:
+    gc.collect()  # start from a clean heap, so no garbage is frozen forever
+    gc.freeze()
+    frozen = gc.get_freeze_count()
+    if gc_disable:
+        gc.disable()
+        report.add("gc", True, f"froze {frozen} objects; collector DISABLED (cycles now leak)")
+    else:
+        gc.set_threshold(*GC_THRESHOLDS)
+        report.add("gc", True, f"froze {frozen} objects; collector on, thresholds {GC_THRESHOLDS}")
+
+
+def setup_realtime(priority: int = 80, cpus=None, lock_memory: bool = True, gc_freeze: bool = True,
+                   gc_disable: bool = False, timer_slack: bool = True) -> RtReport:
+    """Try each real-time measure for the calling thread; return what was granted and refused."""
+    report = RtReport()
+    steps = (("sched_fifo", bool(priority), lambda: _sched_fifo(report, priority)),
+             ("affinity", True, lambda: _affinity(report, cpus)),
+             ("mlockall", lock_memory, lambda: _mlockall(report)),
+             ("timer_slack", timer_slack, lambda: _timer_slack(report)),
+             ("gc", gc_freeze, lambda: _gc(report, gc_disable)))
+    for name, wanted, step in steps:
+        if not wanted:
+            report.add(name, False, "", requested=False)
+            continue
+        try:
+            step()
+        except Exception as exc:  # noqa: BLE001 - the contract is "never raises": report and go on
+            report.add(name, False, f"{type(exc).__name__}: {exc}")
+    return report

@@ -1,0 +1,10 @@
+"""Running as a service: systemd readiness and watchdog notifications, and log set-up.
+
+Nothing here is on the 1 kHz path: the supervisor thread notifies systemd, and logging happens off
+the tick (DESIGN.md section 2).
+"""
+
+from daemon.service.logging import configure_logging, get_logger, log_levels
+from daemon.service.sdnotify import Notifier
+
+__all__ = ["Notifier", "configure_logging", "get_logger", "log_levels"]
