@@ -43,6 +43,13 @@ def bench(params, sim_s: float) -> float:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``--print-params`` and ``--bench`` are handled here; everything else runs the emulator
+    process (``plant_emulator.server``: serve, fault, clear, status)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--print-params" not in argv and "--bench" not in argv:
+        from plant_emulator.server import main as server_main
+
+        return server_main(argv)
     args = build_parser().parse_args(argv)
     try:
         params = load_plant_params(args.config, args.plant_set)

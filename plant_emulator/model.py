@@ -148,6 +148,15 @@ class AxisPlant:
         return np.array(self._rates(*s, self.spool_command(float(current_A))))
 
     # ----------------------------------------------------------------------------------------
+    @property
+    def supply_pressure_Pa(self) -> float:
+        """Supply pressure now; settable at run time (the emulator's supply-loss fault)."""
+        return self._ps
+
+    @supply_pressure_Pa.setter
+    def supply_pressure_Pa(self, value_Pa: float) -> None:
+        self._ps = float(value_Pa)
+
     def step(self, current_A: float, dt_s: float | None = None) -> None:
         """Advance ``dt_s`` (default: one sample period) holding ``current_A``."""
         dt = self.sample_period_s if dt_s is None else float(dt_s)
