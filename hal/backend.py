@@ -27,8 +27,9 @@ class HalBackend(ABC):
 
     #: Registry name (``embedded``, ``emulator``, ``can``).
     name: ClassVar[str] = ""
-    #: True when time advances only through ``write()`` (simulation in lockstep).
-    lockstep: ClassVar[bool] = False
+    #: True when time advances only through ``write()`` (simulation in lockstep). A plain
+    #: attribute, not a ClassVar: the emulator backend decides per instance (from its options).
+    lockstep: bool = False
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         if not axes:

@@ -27,7 +27,7 @@ _OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"}
 
 class EmbeddedBackend(hal.HalBackend):
     name: ClassVar[str] = "embedded"
-    lockstep: ClassVar[bool] = True
+    lockstep = True
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)

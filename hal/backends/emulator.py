@@ -68,7 +68,7 @@ class EmulatorBackend(hal.HalBackend):
         self.host = str(o.get("host", "127.0.0.1"))
         self.port = int(o.get("port", DEFAULT_PORT))
         # Per instance: the same class talks to a real-time or a lockstep emulator.
-        self.lockstep = bool(o.get("lockstep", False))  # type: ignore[misc]
+        self.lockstep = bool(o.get("lockstep", False))
         self.timeout_s = float(o.get("timeout_ms", 100.0)) * 1e-3
         if self.timeout_s <= 0:
             raise HalConfigError("emulator backend: timeout_ms must be > 0")
