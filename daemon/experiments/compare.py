@@ -46,12 +46,58 @@ def run_one(cfg: DaemonConfig, kind: ControllerKind, hal_name: str, plant_set: S
             gains: ControlGains | None = None, plan: MovePlan | None = None) -> ControllerRun:
     e = cfg.experiments.compare
     plan = plan or MovePlan.from_experiment(e)
-    backend = open_backend(cfg, hal_name, hal_options(cfg, hal_name, plant_set, e.seed, plan.start_m))
+    if hal_name == "emulator":
+        rec = _run_emulator(cfg, kind, plant_set, gains, plan)
+    else:
+        backend = open_backend(cfg, hal_name, hal_options(cfg, hal_name, plant_set, e.seed, plan.start_m))
+        try:
+            rec = run_move(cfg, e.axis, kind, plan, backend, gains)
+        finally:
+            backend.close()
+    return ControllerRun(kind, rec, metrics_of(rec, cfg, plan))
+
+
+def _run_emulator(cfg: DaemonConfig, kind: ControllerKind, plant_set: Sequence[str],
+                  gains: ControlGains | None, plan: MovePlan) -> Recording:
+    """The move through the emulator process, in lockstep, with ground truth over TRUTH frames.
+
+    With ``host``/``port`` in the config's emulator options, that (already running) emulator is
+    used: its plant's seed and initial position are its own, and the approach-and-settle phase of
+    ``run_move`` brings the axis to the start. Otherwise an emulator process is started on
+    loopback with the plant the ``embedded`` backend would build from the same options (seed,
+    plant config and overrides, initial position), and always stopped afterwards.
+    """
+    from daemon.experiments.emulator_process import PLANT_OPTIONS, emulator_process
+
+    e = cfg.experiments.compare
+    opts = {k: v for k, v in hal_options(cfg, "emulator", plant_set, e.seed, plan.start_m).items()
+            if k not in PLANT_OPTIONS}
+    opts.setdefault("lockstep", True)
+    opts.setdefault("timeout_ms", 2000.0)  # lockstep reply time-out: generous on a loaded machine
+    if "host" in opts or "port" in opts:
+        return _run_on(cfg, kind, plan, opts, gains)
+    plant = hal_options(cfg, "embedded", plant_set, e.seed, plan.start_m)
+    with emulator_process(list(cfg.axes), seed=plant.get("seed"), plant_set=plant.get("plant_set", ()),
+                          plant_config=plant.get("plant_config"),
+                          initial_position_m=plant.get("initial_position_m"),
+                          lockstep=bool(opts["lockstep"])) as proc:
+        opts.update(host=proc.host, port=proc.port)
+        return _run_on(cfg, kind, plan, opts, gains)
+
+
+def _run_on(cfg: DaemonConfig, kind: ControllerKind, plan: MovePlan, opts: dict,
+            gains: ControlGains | None) -> Recording:
+    backend = open_backend(cfg, "emulator", opts)
     try:
-        rec = run_move(cfg, e.axis, kind, plan, backend, gains)
+        rec = run_move(cfg, cfg.experiments.compare.axis, kind, plan, backend, gains)
+        status = backend.control("status")  # type: ignore[attr-defined]
     finally:
         backend.close()
-    return ControllerRun(kind, rec, metrics_of(rec, cfg, plan))
+    trips = status.get("counters", {}).get("watchdog_trips", 0)
+    if trips:
+        raise RuntimeError(f"emulator valve watchdog tripped {trips} time(s) during the move "
+                           "(client stalled in wall time): the recording is not the commanded one")
+    return rec
 
 
 def compare(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str] = ()) -> dict[ControllerKind, ControllerRun]:

@@ -55,10 +55,20 @@ def open_backend(cfg: DaemonConfig, backend: str, options: Mapping[str, Any]) ->
 
 
 def truth_of(backend: HalBackend, index: int):
-    """A callable returning the plant's ground truth (x, v, a, friction, spool), or None."""
+    """A callable returning the plant's ground truth (x, v, a, friction, spool), or None.
+
+    The embedded backend exposes its plants (``.plants``); the emulator backend has none, but its
+    ``subscribe_truth()`` returns per-axis ``TruthSample`` objects that ``read()`` (and a lockstep
+    ``write()``) update in place with the TRUTH frame of the same instant as the SENSOR frame.
+    """
     plants = getattr(backend, "plants", None)
     if plants is None:
-        return None
+        subscribe = getattr(backend, "subscribe_truth", None)
+        if subscribe is None:
+            return None
+        plants = subscribe()
+        if not plants:
+            return None
     p = plants[index]
     return lambda: (p.position_m, p.velocity_m_per_s, p.acceleration_m_per_s2, p.friction_N, p.spool)
 

@@ -1,0 +1,171 @@
+"""Start the plant emulator as a separate process on loopback, for the experiments.
+
+``emulator_process(...)`` is a context manager: it starts ``python -m plant_emulator.server`` on
+127.0.0.1 with ``--port 0`` (ephemeral; the server prints the port it bound in its JSON
+``{"event": "listening", ...}`` line), waits for that line with a time-out, yields an
+``EmulatorProcess`` (host, port, info) and always terminates the process on exit (SIGTERM, then
+SIGKILL if it does not exit within ``stop_timeout_s``).
+
+The plant is configured the way the ``embedded`` backend would configure it from the same options:
+
+- ``seed``: ``--seed N``, axis i uses ``seed + i`` (the server's convention is the embedded one);
+- ``plant_config`` / ``plant_set``: ``--config`` / ``--plant-set``;
+- ``initial_position_m``: the server has no option of its own for it, but the plant TOML has a
+  top-level ``initial_position_m`` (the default of every ``AxisPlant``), so it is passed as one more
+  ``--plant-set initial_position_m=X`` (last, so it wins). That sets every axis; a per-axis mapping
+  is accepted only if every value is the same.
+
+The valve-amplifier watchdog is wall time; in lockstep it would force the fail-safe current if the
+client paused (GC, a loaded CI machine) for longer than ``--watchdog-ms``, and the figures would then
+depend on wall time. The experiments therefore start it with a generous ``watchdog_ms`` (10 s).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+LOOPBACK = "127.0.0.1"
+#: Options of the ``embedded`` backend that describe the plant; the process takes them instead.
+PLANT_OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"})
+
+
+class EmulatorProcessError(RuntimeError):
+    """The emulator process did not start (or said something other than "listening")."""
+
+
+@dataclass(slots=True)
+class EmulatorProcess:
+    proc: subprocess.Popen
+    host: str
+    port: int
+    args: list[str]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+
+def _initial_position_arg(ip: float | Mapping[str, float] | None, axes: Sequence[str]) -> str | None:
+    if ip is None:
+        return None
+    if isinstance(ip, Mapping):
+        values = {float(ip[a]) for a in axes if ip.get(a) is not None}
+        if not values:
+            return None
+        if len(values) != 1 or any(ip.get(a) is None for a in axes):
+            raise ValueError("the emulator process takes one initial_position_m for every axis; "
+                             f"got {dict(ip)} for axes {list(axes)}")
+        (x0,) = values
+    else:
+        x0 = float(ip)
+    return f"initial_position_m={x0!r}"  # repr: round-trips exactly through the TOML parser
+
+
+def server_args(axes: Sequence[str], *, seed: int | None = None, plant_set: Sequence[str] = (),
+                plant_config: str | os.PathLike[str] | None = None,
+                initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
+                watchdog_ms: float = 10_000.0, python: str = sys.executable) -> list[str]:
+    args = [python, "-m", "plant_emulator.server", "--host", LOOPBACK, "--port", "0",
+            "--axes", ",".join(axes), "--watchdog-ms", repr(float(watchdog_ms))]
+    if lockstep:
+        args.append("--lockstep")
+    if seed is not None:
+        args += ["--seed", str(int(seed))]
+    if plant_config is not None:
+        args += ["--config", os.fspath(plant_config)]
+    sets = [plant_set] if isinstance(plant_set, str) else list(plant_set)
+    ip = _initial_position_arg(initial_position_m, axes)
+    if ip is not None:
+        sets.append(ip)
+    for s in sets:
+        args += ["--plant-set", s]
+    return args
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float) -> None:
+    if proc.poll() is None:
+        try:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        except ProcessLookupError:
+            pass
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:  # pragma: no cover - SIGKILL not reaped in time
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def emulator_process(axes: Sequence[str], *, seed: int | None = None, plant_set: Sequence[str] = (),
+                     plant_config: str | os.PathLike[str] | None = None,
+                     initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
+                     watchdog_ms: float = 10_000.0, start_timeout_s: float = 15.0,
+                     stop_timeout_s: float = 3.0) -> Iterator[EmulatorProcess]:
+    args = server_args(axes, seed=seed, plant_set=plant_set, plant_config=plant_config,
+                       initial_position_m=initial_position_m, lockstep=lockstep, watchdog_ms=watchdog_ms)
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), env.get("PYTHONPATH", "")) if p)
+    with tempfile.TemporaryFile() as err:  # stderr to a file: a pipe nobody reads could fill and block
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, env=env)
+        try:
+            info = _wait_listening(proc, start_timeout_s, err)
+            yield EmulatorProcess(proc, str(info.get("host", LOOPBACK)), int(info["port"]), args, info)
+        finally:
+            _stop(proc, stop_timeout_s)
+            assert proc.stdout is not None
+            proc.stdout.close()
+
+
+def _wait_listening(proc: subprocess.Popen, timeout_s: float, err: Any) -> dict[str, Any]:
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    while b"\n" not in buf:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise EmulatorProcessError(f"emulator did not report 'listening' within {timeout_s:.1f} s"
+                                       f"{_stderr_tail(err)}")
+        ready, _, _ = select.select([fd], [], [], left)
+        if not ready:
+            continue
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            proc.wait(1.0)
+            raise EmulatorProcessError(f"emulator exited (rc {proc.returncode}) before listening"
+                                       f"{_stderr_tail(err)}")
+        buf += chunk
+    line = buf.split(b"\n", 1)[0]
+    try:
+        info = json.loads(line)
+    except json.JSONDecodeError:
+        raise EmulatorProcessError(f"emulator printed {line!r}, not a JSON 'listening' line") from None
+    if not isinstance(info, dict) or info.get("event") != "listening" or "port" not in info:
+        raise EmulatorProcessError(f"emulator printed {line!r}, not a 'listening' event")
+    return info
+
+
+def _stderr_tail(err: Any) -> str:
+    try:
+        err.seek(0)
+        text = err.read().decode(errors="replace").strip()
+    except (OSError, ValueError):
+        return ""
+    return f": {text[-2000:]}" if text else ""
