@@ -3,7 +3,7 @@
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from daemon.control.trajectory import (
@@ -68,6 +68,7 @@ def test_rest_to_rest_duration_respects_limits_and_is_tight(d, vmax, amax):
 
 @settings(max_examples=150, deadline=None)
 @given(p0=st.floats(0.02, 0.28), first=st.floats(0.01, 0.29), frac=st.floats(0.0, 1.0), target=st.floats(0.01, 0.29))
+@example(p0=0.03125, first=0.01, frac=0.78125, target=0.25)  # once overshot the soft limit by 1.2 um
 def test_replanning_mid_move_is_continuous_and_inside_limits(p0, first, frac, target):
     """A new target arrives at any instant of a running move (the states real replanning sees)."""
     lim = MoveLimits(0.4, 6.0, 0.01, 0.29)

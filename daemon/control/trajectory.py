@@ -102,24 +102,53 @@ class QuinticSegment:
         self.accel_m_per_s2 = 2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5))
 
     def extrema(self, samples: int = 200) -> tuple[float, float, float, float]:
-        """(min position, max position, max |v|, max |a|) over the segment, by dense sampling.
+        """(min position, max position, max |v|, max |a|) over the segment.
 
-        Used only when planning (off the per-tick path). 200 samples bound the error on a quintic's
-        extrema far below the sensor resolution for any move this machine makes.
+        Dense sampling, then the position extrema are refined by golden-section search between the
+        neighbours of the best samples, so a soft-limit check is exact to well under a micrometre
+        (sampling alone misses an overshoot of ~a*(T/2n)^2/2, micrometres on a long move).
+        Used only when planning (off the per-tick path).
         """
         if self.duration_s <= 0.0:
             return self.c0, self.c0, 0.0, 0.0
-        pmin = pmax = self.c0
-        vmax = amax = 0.0
         saved = (self.position_m, self.velocity_m_per_s, self.accel_m_per_s2)
+        h = self.duration_s / samples
+        pmin = pmax = self.c0
+        kmin = kmax = 0
+        vmax = amax = 0.0
         for k in range(samples + 1):
-            self.evaluate(self.t0_s + self.duration_s * k / samples)
-            pmin = min(pmin, self.position_m)
-            pmax = max(pmax, self.position_m)
+            self.evaluate(self.t0_s + h * k)
+            p = self.position_m
+            if p < pmin:
+                pmin, kmin = p, k
+            if p > pmax:
+                pmax, kmax = p, k
             vmax = max(vmax, abs(self.velocity_m_per_s))
             amax = max(amax, abs(self.accel_m_per_s2))
+        pmin = min(pmin, self._refine(kmin, h, samples, -1.0))
+        pmax = max(pmax, self._refine(kmax, h, samples, 1.0))
         self.position_m, self.velocity_m_per_s, self.accel_m_per_s2 = saved
         return pmin, pmax, vmax, amax
+
+    def _refine(self, k: int, h: float, samples: int, sign: float) -> float:
+        """Golden-section search for the extremum of sign*p(t) in [t_(k-1), t_(k+1)]."""
+        lo = self.t0_s + h * max(k - 1, 0)
+        hi = self.t0_s + h * min(k + 1, samples)
+        g = 0.6180339887498949
+        best = -math.inf
+        for _ in range(40):
+            a = hi - g * (hi - lo)
+            b = lo + g * (hi - lo)
+            self.evaluate(a)
+            fa = sign * self.position_m
+            self.evaluate(b)
+            fb = sign * self.position_m
+            best = max(best, fa, fb)
+            if fa > fb:
+                hi = b
+            else:
+                lo = a
+        return sign * best
 
 
 @dataclass(slots=True)
