@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 from hal.calibration import AxisCalibration
-from hal.errors import HalStateError
+from hal.errors import HalOpenError, HalStateError
 from hal.sample import SensorSample, ValveCommand
 
 
@@ -38,6 +38,7 @@ class HalBackend(ABC):
         self.options = dict(options)
         self.sample_period_s = float(sample_period_s)
         self.is_open = False
+        self._closed = False
 
     # -- lifecycle -------------------------------------------------------------------------------
     @abstractmethod
@@ -65,6 +66,14 @@ class HalBackend(ABC):
         """The raw-to-SI conversion this backend applies to ``axis``."""
 
     # -- helpers ---------------------------------------------------------------------------------
+    def _should_open(self) -> bool:
+        """For ``open()``: False when already open (idempotent), raises once closed (no reuse)."""
+        if self.is_open:
+            return False
+        if self._closed:
+            raise HalOpenError(f"{self.name} backend: cannot reopen a closed backend")
+        return True
+
     def _require_open(self) -> None:
         if not self.is_open:
             raise HalStateError(f"HAL backend {self.name!r} is not open")

@@ -64,8 +64,3 @@ def backend_class(name: str) -> type[HalBackend]:
 def create(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
     """Construct (not open) the backend called ``name``."""
     return backend_class(name)(axes, options, sample_period_s)
-
-
-def load_module(path: str) -> None:
-    """Import a module that registers backends (``hal.backends.foo``): used by tests and plug-ins."""
-    import_module(path)

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from plant_emulator.params import PlantConfigError, load_plant_params
+from plant_emulator.params import load_plant_params_or_report
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,10 +51,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return server_main(argv)
     args = build_parser().parse_args(argv)
-    try:
-        params = load_plant_params(args.config, args.plant_set)
-    except PlantConfigError as err:
-        print(f"hydrotrack-emulator: {err}", file=sys.stderr)
+    params = load_plant_params_or_report(args.config, args.plant_set)
+    if params is None:
         return 2
     if args.print_params:
         print(json.dumps(params.model_dump(mode="json"), indent=2))

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import hal
 from hal.calibration import AxisCalibration
-from hal.errors import HalConfigError, HalOpenError
+from hal.errors import HalConfigError
 from hal.sample import SensorSample, ValveCommand
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantConfigError, load_plant_params
@@ -43,7 +43,6 @@ class EmbeddedBackend(hal.HalBackend):
         self._samples: tuple[SensorSample, ...] = ()
         self._currents: list[float] = [0.0] * len(self.axes)
         self._safe = False
-        self._closed = False
 
     def _initial_position(self, axis: str) -> float | None:
         ip = self.options.get("initial_position_m")
@@ -55,10 +54,8 @@ class EmbeddedBackend(hal.HalBackend):
         return float(ip)
 
     def open(self) -> None:
-        if self.is_open:
+        if not self._should_open():
             return
-        if self._closed:
-            raise HalOpenError("embedded backend: cannot reopen a closed backend")
         try:
             params = load_plant_params(self.options.get("plant_config"), self._plant_set)
         except PlantConfigError as err:

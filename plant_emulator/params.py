@@ -216,3 +216,15 @@ def load_plant_params(path: Path | str | None = None, overrides: Sequence[str] =
     except tomllib.TOMLDecodeError as err:
         raise PlantConfigError(f"plant config {p} is not valid TOML: {err}") from None
     return params_from_mapping(data, overrides, source=str(p))
+
+
+def load_plant_params_or_report(path: Path | str | None, overrides: Sequence[str],
+                                prog: str = "hydrotrack-emulator") -> PlantParams | None:
+    """For command lines: the params, or None after printing the error (field path, reason) to stderr."""
+    import sys
+
+    try:
+        return load_plant_params(path, overrides)
+    except PlantConfigError as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        return None

@@ -44,7 +44,7 @@ from typing import Any
 from hal import wire
 from plant_emulator.faults import AXIS_KINDS, KINDS, FaultError, FaultState
 from plant_emulator.model import AxisPlant
-from plant_emulator.params import PlantConfigError, PlantParams, load_plant_params
+from plant_emulator.params import PlantParams, load_plant_params_or_report
 
 DEFAULT_PORT = 47100
 DEFAULT_WATCHDOG_MS = 20.0
@@ -554,10 +554,8 @@ def _status_main(argv: Sequence[str]) -> int:
 
 def serve_main(argv: Sequence[str]) -> int:
     args = build_serve_parser().parse_args(argv)
-    try:
-        params = load_plant_params(args.config, args.plant_set)
-    except PlantConfigError as err:
-        print(f"hydrotrack-emulator: {err}", file=sys.stderr)
+    params = load_plant_params_or_report(args.config, args.plant_set)
+    if params is None:
         return 2
     try:
         server = EmulatorServer(params, args.axes, args.host, args.port, args.lockstep, args.watchdog_ms,

@@ -115,3 +115,32 @@ def test_requested_duration_only_lengthens():
     short = plan_move(0.0, 0.1, 0, 0, 0.2, lim, duration_s=0.01)
     assert slow.t_end_s == 2.0
     assert short.t_end_s == fast.t_end_s
+
+
+@settings(max_examples=60, deadline=None)
+@given(p0=st.floats(0.02, 0.28), first=st.floats(0.01, 0.29), frac=st.floats(0.0, 1.0))
+def test_hold_brings_a_running_move_to_rest_smoothly_inside_the_limits(p0, first, frac):
+    """AxisControl.hold (the controlled stop): continuous from the desired state, at rest after, inside the limits."""
+    from daemon.config import DaemonConfig
+    from daemon.control.axis import AxisControl
+    from hal import SensorSample
+
+    ax = AxisControl("x", DaemonConfig().axes["x"], 1e-3)
+    lim = ax.limits
+    ax.start(SensorSample("x", seq=0, t_s=0.0, position_m=p0), 0.0)
+    move = ax.move_to(first, 0.0)
+    t = frac * move.t_end_s
+    move.evaluate(t)
+    before = (move.position_m, move.velocity_m_per_s, move.accel_m_per_s2)
+    ax.hold(t)
+    traj = ax.trajectory
+    traj.evaluate(t)
+    assert (traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2) == pytest.approx(before, abs=1e-9)
+    n = 500
+    for k in range(n + 1):
+        traj.evaluate(t + (traj.t_end_s - t) * k / n)
+        assert lim.min_position_m - 1e-9 <= traj.position_m <= lim.max_position_m + 1e-9
+        assert abs(traj.velocity_m_per_s) <= lim.velocity_m_per_s * 1.01
+        assert abs(traj.accel_m_per_s2) <= lim.accel_m_per_s2 * 1.01
+    traj.evaluate(traj.t_end_s + 1.0)
+    assert traj.velocity_m_per_s == 0.0 and traj.accel_m_per_s2 == 0.0

@@ -13,7 +13,7 @@ from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
 from daemon.control.observer import CombinedObserver
-from daemon.control.trajectory import MoveLimits, Trajectory, plan_move
+from daemon.control.trajectory import MoveLimits, Trajectory, plan_move, plan_stop
 
 
 class AxisControl:
@@ -83,16 +83,17 @@ class AxisControl:
         return new
 
     def hold(self, t_s: float) -> None:
-        """Stop following the move: hold the current desired position (replans to rest smoothly)."""
-        seg = self.trajectory
-        seg.evaluate(t_s)
-        if seg.velocity_m_per_s == 0.0 and seg.accel_m_per_s2 == 0.0:
+        """Stop following the move: bring the reference to rest smoothly, wherever that ends.
+
+        The stop is the planner's (``plan_stop``); if no stop fits the limits, the running move is
+        finished instead (it is admissible and ends at rest).
+        """
+        traj = self.trajectory
+        traj.evaluate(t_s)
+        if traj.velocity_m_per_s == 0.0 and traj.accel_m_per_s2 == 0.0:
             return
-        # Bring the reference to rest with the planning limits, wherever that ends.
-        stop = seg.position_m + seg.velocity_m_per_s * abs(seg.velocity_m_per_s) / (2.0 * self.limits.accel_m_per_s2)
-        stop = min(max(stop, self.limits.min_position_m), self.limits.max_position_m)
-        self.trajectory = plan_move(t_s, seg.position_m, seg.velocity_m_per_s, seg.accel_m_per_s2, stop,
-                                    self.limits)
+        stop = plan_stop(t_s, traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2, self.limits)
+        self.trajectory = Trajectory(stop if stop is not None else traj.active_segment(t_s))
 
     @property
     def moving(self) -> bool:

@@ -199,10 +199,33 @@ class Trajectory:
         self.accel_m_per_s2 = seg.accel_m_per_s2
 
 
+def _replan_peaks(v0: float, a0: float, limits: MoveLimits) -> tuple[float, float]:
+    """A replanned move may not exceed the limits further than the state it starts from already does."""
+    return (max(limits.velocity_m_per_s, abs(v0)) * (1 + 1e-6), max(limits.accel_m_per_s2, abs(a0)) * (1 + 1e-6))
+
+
 def _inside(seg: QuinticSegment, v_lim: float, a_lim: float, limits: MoveLimits) -> bool:
     pmin, pmax, vmax, amax = seg.extrema(100)
     return (vmax <= v_lim and amax <= a_lim
             and pmin >= limits.min_position_m - 1e-9 and pmax <= limits.max_position_m + 1e-9)
+
+
+def plan_stop(t0_s: float, p0: float, v0: float, a0: float, limits: MoveLimits) -> QuinticSegment | None:
+    """The shortest smooth stop from (p0, v0, a0) inside the limits, or None if none exists.
+
+    The stop distance is that of the cubic velocity ramp from (v0, a0) to rest in T,
+    v0*T/2 + a0*T^2/12, so the deceleration is monotonic; T grows by 8 % steps from the time a
+    limited deceleration needs (1.5*|v0|/a_max) until peaks and positions are inside the limits.
+    """
+    v_lim, a_lim = _replan_peaks(v0, a0, limits)
+    stop = QuinticSegment()
+    T = max(1.5 * abs(v0) / limits.accel_m_per_s2, 0.01)
+    for _ in range(40):
+        stop.set(t0_s, T, p0, v0, a0, p0 + 0.5 * v0 * T + a0 * T * T / 12.0)
+        if _inside(stop, v_lim, a_lim, limits):
+            return stop
+        T *= 1.08
+    return None
 
 
 def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, limits: MoveLimits,
@@ -227,9 +250,7 @@ def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, lim
                                    limits.min_duration_s)
     if v0 == 0.0 and a0 == 0.0:
         return Trajectory(QuinticSegment.plan(t0_s, max(t_rr, duration_s or 0.0), p0, 0.0, 0.0, target_m))
-    # A replanned move may not exceed the limits further than the state it starts from already does.
-    v_lim = max(limits.velocity_m_per_s, abs(v0)) * (1 + 1e-6)
-    a_lim = max(limits.accel_m_per_s2, abs(a0)) * (1 + 1e-6)
+    v_lim, a_lim = _replan_peaks(v0, a0, limits)
     seg = QuinticSegment()
     T = max(0.25 * t_rr, limits.min_duration_s, duration_s or 0.0, 0.01)
     for _ in range(60):
@@ -238,19 +259,14 @@ def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, lim
             return Trajectory(seg)
         T *= 1.08
     # Stop first, then go.
-    stop = QuinticSegment()
-    T = max(1.5 * abs(v0) / limits.accel_m_per_s2, 0.01)
-    for _ in range(40):
-        # Distance of the cubic velocity ramp from (v0, a0) to rest in T: v0*T/2 + a0*T^2/12.
-        stop.set(t0_s, T, p0, v0, a0, p0 + 0.5 * v0 * T + a0 * T * T / 12.0)
-        if _inside(stop, v_lim, a_lim, limits):
-            p_stop = stop.end_position_m
-            t_go = rest_to_rest_duration_s(target_m - p_stop, limits.velocity_m_per_s, limits.accel_m_per_s2,
-                                           limits.min_duration_s)
-            if duration_s is not None:
-                t_go = max(t_go, duration_s - T)
-            return Trajectory(stop, QuinticSegment.plan(stop.t_end_s, t_go, p_stop, 0.0, 0.0, target_m))
-        T *= 1.08
+    stop = plan_stop(t0_s, p0, v0, a0, limits)
+    if stop is not None:
+        p_stop = stop.end_position_m
+        t_go = rest_to_rest_duration_s(target_m - p_stop, limits.velocity_m_per_s, limits.accel_m_per_s2,
+                                       limits.min_duration_s)
+        if duration_s is not None:
+            t_go = max(t_go, duration_s - stop.duration_s)
+        return Trajectory(stop, QuinticSegment.plan(stop.t_end_s, t_go, p_stop, 0.0, 0.0, target_m))
     if current is not None:
         active = current.active_segment(t0_s)
         p_end = active.end_position_m

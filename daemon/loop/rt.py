@@ -101,31 +101,32 @@ def _affinity(report: RtReport, cpus) -> None:
         report.add("affinity", False, f"CPUs {sorted(cpus)}: {text}")
 
 
-def _mlockall(report: RtReport) -> None:
+def _libc_setting(report: RtReport, item: str, call: str, granted: str, fn) -> None:
+    """Run ``fn(libc)`` (a libc call returning 0 on success) and report granted or the errno."""
     try:
-        libc = _libc()
-        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
-            report.add("mlockall", True, "MCL_CURRENT|MCL_FUTURE: no page faults to disk for this process")
-        else:
-            err = ctypes.get_errno()
-            report.add("mlockall", False, f"MCL_CURRENT|MCL_FUTURE: errno {err} {os.strerror(err)}")
+        rc = fn(_libc())
     except (OSError, AttributeError) as exc:
-        report.add("mlockall", False, f"libc not reachable through ctypes: {exc}")
+        report.add(item, False, f"libc not reachable through ctypes: {exc}")
+        return
+    if rc == 0:
+        report.add(item, True, granted)
+    else:
+        err = ctypes.get_errno()
+        report.add(item, False, f"{call}: errno {err} {os.strerror(err)}")
+
+
+def _mlockall(report: RtReport) -> None:
+    _libc_setting(report, "mlockall", "mlockall(MCL_CURRENT|MCL_FUTURE)",
+                  "MCL_CURRENT|MCL_FUTURE: no page faults to disk for this process",
+                  lambda libc: libc.mlockall(MCL_CURRENT | MCL_FUTURE))
 
 
 def _timer_slack(report: RtReport) -> None:
     """Timer slack (default 50 us) lets the kernel wake a SCHED_OTHER sleeper up to that late to
     batch wake-ups; 1 ns asks for none. SCHED_FIFO threads get no slack anyway; this is for when
     FIFO is refused."""
-    try:
-        libc = _libc()
-        if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) == 0:
-            report.add("timer_slack", True, "1 ns (default 50 us)")
-        else:
-            err = ctypes.get_errno()
-            report.add("timer_slack", False, f"prctl(PR_SET_TIMERSLACK): errno {err} {os.strerror(err)}")
-    except (OSError, AttributeError) as exc:
-        report.add("timer_slack", False, f"prctl not reachable through ctypes: {exc}")
+    _libc_setting(report, "timer_slack", "prctl(PR_SET_TIMERSLACK)", "1 ns (default 50 us)",
+                  lambda libc: libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0))
 
 
 def _gc(report: RtReport, gc_disable: bool) -> None:

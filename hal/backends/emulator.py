@@ -93,7 +93,6 @@ class EmulatorBackend(hal.HalBackend):
         self.remote_info: dict[str, Any] = {}
         #: Raw ``hal.wire`` ST_* bits of each axis in the newest decoded frame (stuck, supply lost, ...).
         self.status_bits = [0] * n
-        self._closed = False
 
     def _calibrations(self, spec: Any) -> tuple[AxisCalibration, ...]:
         if spec is None:
@@ -115,10 +114,8 @@ class EmulatorBackend(hal.HalBackend):
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(self) -> None:
-        if self.is_open:
+        if not self._should_open():
             return
-        if self._closed:
-            raise HalOpenError("emulator backend: cannot reopen a closed backend")
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
