@@ -1,0 +1,43 @@
+"""Lockstep round trip through the emulator process over loopback UDP (two axes).
+
+One step = ``write()`` of both valve commands + the emulator advancing 1 ms + ``read()`` of the
+reply frame: the cost a lockstep HIL run pays per tick across the process boundary.
+"""
+
+from __future__ import annotations
+
+import time
+
+from bench import BenchOptions, benchmark
+
+
+@benchmark("emulator")
+def emulator_round_trip(opts: BenchOptions, steps: int = 2000) -> dict:
+    import numpy as np
+
+    import hal
+    from hal import ValveCommand
+
+    from daemon.experiments.emulator_process import emulator_process
+
+    axes = ["x", "y"]
+    with emulator_process(axes, seed=1) as proc:
+        b = hal.create("emulator", axes, {"host": proc.host, "port": proc.port, "lockstep": True,
+                                          "timeout_ms": 2000.0}, 1e-3)
+        b.open()
+        cmds = [ValveCommand(a) for a in axes]
+        rtt_ns = np.empty(steps, dtype=np.int64)
+        try:
+            for k in range(steps):
+                t0 = time.perf_counter_ns()
+                b.write(cmds)
+                b.read()
+                rtt_ns[k] = time.perf_counter_ns() - t0
+        finally:
+            b.close()
+    r = {"steps": steps, "p50_ms": float(np.percentile(rtt_ns, 50)) / 1e6,
+         "p99_ms": float(np.percentile(rtt_ns, 99)) / 1e6, "max_ms": float(rtt_ns.max()) / 1e6}
+    if not opts.as_json:
+        print(f"emulator lockstep round trip, 2 axes, {steps} steps: p50 {r['p50_ms']:.3f} ms  "
+              f"p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms", flush=True)
+    return r
