@@ -5,7 +5,7 @@ from __future__ import annotations
 from daemon.config import DaemonConfig
 from daemon.control.gains import pole_report
 
-# What the paper's Table II and section VI state (DESIGN section 3); None where the paper gives none.
+# What the paper's Table II and section VI state (docs/mathematics.md, "Gain design"); None where the paper gives none.
 PAPER = {
     "pd_k1": 1.0e4, "pd_k2": 110.0, "wn": 100.0, "zeta": 0.7, "kv": 500.0, "k": 1200.0, "mu": 1.5, "dv": 0.02,
 }

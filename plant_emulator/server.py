@@ -398,7 +398,7 @@ class EmulatorServer:
     def run(self) -> None:
         self.running = True
         gc.collect()
-        gc.freeze()  # start-up objects out of the collector's way (DESIGN section 4)
+        gc.freeze()  # start-up objects out of the collector's way (as the daemon does: docs/architecture.md)
         try:
             if self.lockstep:
                 self._run_lockstep()

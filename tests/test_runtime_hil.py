@@ -84,7 +84,7 @@ def rig(tmp_path):
     """(emulator, daemon, notify socket): a real-time emulator and a daemon with the systemd env."""
     notify = NotifySocket(tmp_path / "notify.sock")
     # The valve watchdog is not under test here (the daemon-killed test has its own at 20 ms): 100 ms
-    # keeps a multi-ms stall of this VM (README, "Soak") from tripping it in a test about detection.
+    # keeps a multi-ms stall of this VM (docs/results.md, "Soak") from tripping it in a test about detection.
     with emulator_process(AXES, seed=3, lockstep=False, watchdog_ms=100.0) as emu:
         env = {"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "1000000"}
         with daemon_process(_default_config(), tmp_path / "ctl.sock",

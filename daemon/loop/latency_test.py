@@ -2,7 +2,7 @@
 
 Absolute figures on these (virtual, noisy) machines mean little, so the loop is measured as a
 ratio against Debian's ``cyclictest`` (package rt-tests) run on the same machine, in alternating
-slices so that both see the same background load (DESIGN.md section 4).
+slices so that both see the same background load (docs/architecture.md, "Measuring the loop").
 
 Definitions, identical for both tools:
   * wake latency = actual wake time - deadline, binned at 1 us (cyclictest reports whole us);

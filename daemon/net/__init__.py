@@ -5,5 +5,5 @@ space), ``targets`` (payload parsing and validation, pure), ``commands`` (comman
 pure), ``messages`` (JSON shapes), ``telemetry_codec`` (the binary layout), ``telemetry_pub``
 (the telemetry publisher), ``workers`` (the network threads), ``session`` (Zenoh configs),
 ``service`` (``ZenohService``), ``client`` (``DaemonClient``), ``cli`` (the commands that talk
-to a running daemon). README section "Zenoh interface" documents the keys and payloads.
+to a running daemon). docs/zenoh.md documents the keys and payloads.
 """

@@ -1,6 +1,6 @@
 """The Zenoh key space of one machine: every key expression the daemon and its clients use.
 
-Everything lives under ``hydrotrack/<machine>/``; README section "Zenoh interface" documents each
+Everything lives under ``hydrotrack/<machine>/``; docs/zenoh.md documents each
 key with its payload schema. Only this module spells key strings, so a rename is one edit.
 
 ===============================  =========================  ======================================

@@ -51,7 +51,7 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 class ZenohService:
     """``start()`` opens the session and declares everything; ``close()`` undoes it all.
 
-    Open it after any fork (DESIGN.md section 4). Usable as a context manager.
+    Open it after any fork (docs/architecture.md, "Forks and Zenoh sessions"). Usable as a context manager.
     """
 
     def __init__(self, handle: RuntimeHandle, cfg, *, clock=time.monotonic) -> None:

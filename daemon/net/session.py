@@ -9,7 +9,7 @@ A client (the CLI, tests): client mode, connecting to the daemon's listen endpoi
 address such as 0.0.0.0 becomes loopback), multicast scouting off; ``client_config_file`` (or an
 explicit file) supplies credentials for an ACL deployment.
 
-Open sessions after any fork, never before (DESIGN.md section 4).
+Open sessions after any fork, never before (docs/architecture.md, "Forks and Zenoh sessions").
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Running as a service: systemd readiness and watchdog notifications, and log set-up.
 
 Nothing here is on the 1 kHz path: the supervisor thread notifies systemd, and logging happens off
-the tick (DESIGN.md section 2).
+the tick (docs/architecture.md, "What stays off the tick").
 """
 
 from daemon.service.logging import configure_logging, get_logger, log_levels

@@ -13,7 +13,7 @@ stream carries one format.
 Loggers are lazy proxies: one made by ``get_logger`` at import time, before ``configure_logging``
 runs, follows whatever configuration is current when it logs. We do not cache loggers on first
 use, which costs a dictionary lookup per event; logging never happens on the 1 kHz tick
-(DESIGN.md section 2), so that price is paid off the control path.
+(docs/architecture.md, "What stays off the tick"), so that price is paid off the control path.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ Rules this module keeps:
   supervisor thread, which pings at half of ``watchdog_interval_s()`` and only while the loop's tick
   counter is advancing, so the systemd watchdog vouches for the loop and not just for the
   supervisor. The 1 kHz tick itself never calls into this module: a syscall to a non-RT process
-  does not belong on the control path (DESIGN.md section 2).
+  does not belong on the control path (docs/architecture.md, "What stays off the tick").
 - The environment is read once, at construction (optionally removed from os.environ, as
   sd_notify's ``unset_environment`` does, so that child processes such as a locally spawned plant
   emulator do not inherit NOTIFY_SOCKET).
