@@ -1,48 +1,68 @@
 """Command queries (``cmd/<name>``): argument parsing and the call into the runtime. Pure.
 
 Arguments come as a JSON object in the query payload and/or as selector parameters
-(``cmd/enable?axis=x``); the payload wins on a clash. Each command accepts only its own
-arguments, checked here, so a typo is an error that names it and the runtime never sees it:
+(``cmd/enable?axis=x``); an argument given both ways, or twice in the payload, is refused (it
+has no single meaning). The payload is decoded by ``daemon.net.payload`` and the arguments are
+checked by ``check_args``: the same decoder and the same rules as the local control socket
+(``daemon.runtime.requests``). Each command accepts only its own arguments, so a typo is an
+error that names it and the runtime never sees it; names are case-sensitive (``"PD"`` is refused):
 
     enable | disable | reset   optional "axis": a configured axis (default: every axis)
     controller                 "kind": "pd" | "afc"
-    gains | config             no arguments
+    gains | config | status    no arguments (status: the control socket's; Zenoh has a queryable)
 
 Every reply is a JSON object with ``ok``; ``error`` says why when it is false.
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from daemon.net.keys import COMMANDS
+from daemon.net.payload import PayloadError, decode_object
 
 MAX_ARGS_BYTES = 1024
 CONTROLLER_KINDS = ("pd", "afc")
 _ARGS = {"enable": ("axis",), "disable": ("axis",), "reset": ("axis",), "controller": ("kind",),
-         "gains": (), "config": ()}
+         "gains": (), "config": (), "status": ()}
 
 
 class CommandError(ValueError):
     pass
 
 
-def parse_args(name: str, payload: bytes | None, params: Mapping[str, str], axes: Sequence[str]) -> dict[str, Any]:
+def parse_args(name: str, payload: bytes | None, params: Mapping[str, str] | Iterable[tuple[str, str]],
+               axes: Sequence[str]) -> dict[str, Any]:
+    """``params``: the selector parameters, a mapping or the ``(key, value)`` pairs of a
+    ``zenoh.Parameters`` (whose repeats, ``?axis=x;axis=y``, are refused here)."""
     if name not in COMMANDS:
         raise CommandError(f"unknown command {name!r} (known: {', '.join(COMMANDS)})")
-    args: dict[str, Any] = dict(params)
+    args: dict[str, Any] = {}
+    for k, v in (params.items() if isinstance(params, Mapping) else params):
+        if k in args:
+            raise CommandError(f"{name}: selector parameter {k!r} appears more than once")
+        args[k] = v
     if payload:
         if len(payload) > MAX_ARGS_BYTES:
             raise CommandError(f"arguments are {len(payload)} bytes, more than the {MAX_ARGS_BYTES} allowed")
         try:
-            obj = json.loads(payload.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise CommandError(f"arguments are not a valid UTF-8 JSON object: {exc}") from None
-        if not isinstance(obj, dict):
-            raise CommandError("arguments must be a JSON object")
+            obj = decode_object(payload, "arguments")
+        except PayloadError as exc:
+            raise CommandError(f"{name}: arguments are not a valid UTF-8 JSON object: {exc.reason}") from None
+        both = sorted(k for k in obj if k in args)
+        if both:
+            raise CommandError(f"{name}: argument{'s' if len(both) > 1 else ''} {', '.join(repr(k) for k in both)} "
+                               "given both as a selector parameter and in the payload")
         args.update(obj)
+    return check_args(name, args, axes)
+
+
+def check_args(name: str, args: dict[str, Any], axes: Sequence[str]) -> dict[str, Any]:
+    """The arguments of command ``name`` (already decoded), checked; ``CommandError`` says why not."""
+    if name not in _ARGS:
+        raise CommandError(f"unknown command {name!r} (known: {', '.join(_ARGS)})")
+    args = dict(args)
     allowed = _ARGS[name]
     unknown = sorted(k for k in args if k not in allowed)
     if unknown:

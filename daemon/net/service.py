@@ -22,7 +22,16 @@ event thread never waits for the network.
 Safety rules kept here: a target or a command runs only for a message on its exact key (a put or
 a query on a wildcard that happens to match is ignored, never executed); a DELETE sample on the
 targets key is ignored; every rejection is answered (query) or published as an event (put),
-rate-limited to ``_REJECT_EVENTS_HZ`` with a count of the ones suppressed.
+rate-limited to ``_REJECT_EVENTS_HZ``; a suppressed one is counted, and the count is never lost:
+the next published rejection carries ``suppressed`` (since the last) and ``suppressed_total``,
+and ``status.net.events.rejections_suppressed`` is the running total, so a put's sender whose
+answer was suppressed can see that it was.
+
+Order: the session runs Zenoh's hybrid logical clock (``timestamping`` on, ``session.py``), so
+every put is stamped when the daemon's Zenoh receives it, before it waits in the ring; a query is
+stamped from the same clock when its worker takes it. The stamp is the target's ``arrival_ns``:
+a target that queued in a ring while a newer one was accepted is refused ``superseded``
+(``targets.TargetIntake``, ``Daemon.submit_target``), never applied after it.
 """
 
 from __future__ import annotations
@@ -69,7 +78,8 @@ class ZenohService:
         self.events_dropped = 0
         self.events_published = 0
         self._reject_bucket = TokenBucket(_REJECT_EVENTS_HZ, int(_REJECT_EVENTS_HZ))
-        self._reject_suppressed = 0
+        self._reject_suppressed = 0        # since the last published rejection
+        self._reject_suppressed_total = 0  # since start: in every status
         self.ignored = {"wildcard": 0, "delete": 0}
         self._status_seq = 0
         self._workers: list = []
@@ -169,7 +179,8 @@ class ZenohService:
                                                       f"not {sample.key_expr}"), "put")
             return
         payload = sample.payload
-        answer = self.intake.handle(len(payload), payload.to_bytes, self.handle.submit_target)
+        answer = self.intake.handle(len(payload), payload.to_bytes, self.handle.submit_target,
+                                    self._arrival_ns(sample.timestamp))
         if not answer.submitted:
             self._announce(answer, "put")
 
@@ -181,15 +192,27 @@ class ZenohService:
         if payload is None:
             answer = self.intake.refuse(SCHEMA, "a targets query must carry the target JSON as its payload")
         else:
-            answer = self.intake.handle(len(payload), payload.to_bytes, self.handle.submit_target)
+            answer = self.intake.handle(len(payload), payload.to_bytes, self.handle.submit_target,
+                                        self._arrival_ns(None))
         query.reply(self.keys.targets, dumps(answer.to_json()), encoding=JSON)
         if not answer.submitted:
             self._announce(answer, "query")
 
+    def _arrival_ns(self, ts) -> int:
+        """A put's Zenoh timestamp (given on receipt; NTP64 since the UNIX epoch) in wall-clock ns;
+        without one (a query, or a session without timestamping), a stamp from the same clock now."""
+        if ts is None and self.session is not None:
+            ts = self.session.new_timestamp()
+        if ts is None:
+            return time.time_ns()
+        return ts.get_time_as_ntp64().as_nanos()
+
     def _announce(self, answer: TargetAnswer, via: str) -> None:
-        """A network-side answer (rejection, duplicate) as an event, rate-limited."""
+        """A network-side answer (rejection, duplicate) as an event, rate-limited; a suppressed
+        one is counted (module docstring)."""
         if not self._reject_bucket.allow():
             self._reject_suppressed += 1
+            self._reject_suppressed_total += 1
             return
         data = answer.to_json()
         data.pop("id", None)
@@ -197,6 +220,8 @@ class ZenohService:
         if self._reject_suppressed:
             data["suppressed"] = self._reject_suppressed
             self._reject_suppressed = 0
+        if self._reject_suppressed_total:
+            data["suppressed_total"] = self._reject_suppressed_total
         kind = "accepted" if answer.accepted else "rejected"
         self._enqueue(Event(kind, self._loop_time_s(), answer.target_id, None, data), "net")
 
@@ -218,7 +243,7 @@ class ZenohService:
         payload = query.payload
         try:
             args = commands.parse_args(name, payload.to_bytes() if payload is not None else None,
-                                       dict(query.parameters), self.axes)
+                                       list(query.parameters), self.axes)
         except commands.CommandError as exc:
             reply = {"ok": False, "error": str(exc)}
         else:
@@ -271,7 +296,8 @@ class ZenohService:
         """Counters and CPU time of the network threads (also in every status message)."""
         return {"targets": self.intake.counters.as_dict(), "ignored": dict(self.ignored),
                 "events": {"published": self.events_published, "dropped": self.events_dropped,
-                           "rejections_suppressed": self._reject_suppressed},
+                           "rejections_suppressed": self._reject_suppressed_total,
+                           "rejections_suppressed_unannounced": self._reject_suppressed},
                 "telemetry": self._telemetry.stats() if self._telemetry else {},
                 "workers": {w.name: w.stats() for w in self._workers}}
 

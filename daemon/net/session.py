@@ -32,13 +32,18 @@ def _insert(c: zenoh.Config, key: str, value) -> None:
 
 
 def daemon_config(zc: ZenohConfig) -> zenoh.Config:
+    """The daemon's session. Timestamping is always on, a config file or not: Zenoh's HLC then
+    stamps every target put on receipt, before it waits in a ring, which is the order the intake
+    keeps (``daemon.net.service``, "Order")."""
     if zc.config_file:
-        return _from_file(zc.config_file)
-    c = zenoh.Config()
-    _insert(c, "mode", zc.mode)
-    _insert(c, "listen/endpoints", list(zc.listen))
-    _insert(c, "connect/endpoints", list(zc.connect))
-    _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+        c = _from_file(zc.config_file)
+    else:
+        c = zenoh.Config()
+        _insert(c, "mode", zc.mode)
+        _insert(c, "listen/endpoints", list(zc.listen))
+        _insert(c, "connect/endpoints", list(zc.connect))
+        _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+    _insert(c, "timestamping/enabled", True)
     return c
 
 

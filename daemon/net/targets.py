@@ -8,14 +8,31 @@ is wrong, and never reaches ``RuntimeHandle.submit_target``.
 Order of the checks:
 
 1. size (``max_payload_bytes``), from the payload's length before it is copied out of Zenoh;
-2. UTF-8, JSON (no NaN/Infinity, no repeated keys), an object, a valid ``id``;
+2. UTF-8, JSON (no NaN/Infinity, no repeated keys, at most ``payload.MAX_DEPTH`` deep), an
+   object, a valid ``id`` (``daemon.net.payload``: the one decoder of both faces);
 3. duplicate id: answered with the earlier answer (marked ``duplicate``), not re-run;
 4. fields (no unknown ones, at least one axis), types (a number is an int or float, never a
-   bool), finiteness, soft limits less ``soft_limit_margin_m``, move time, velocity;
-5. rate (token bucket of ``max_rate_hz``, depth ``rate_burst``) over the targets that passed all
+   bool), finiteness, soft limits less ``soft_limit_margin_m``, move time in
+   [``MIN_MOVE_TIME_S``, ``max_move_time_s``], velocity in [``MIN_VELOCITY_M_PER_S``, the axis's
+   limit];
+5. order: a target that arrived before the newest accepted one is ``superseded`` (see below);
+6. rate (token bucket of ``max_rate_hz``, depth ``rate_burst``) over the targets that passed all
    of the above: what the rate protects is the planner, and counting only these means a flood of
    malformed messages cannot lock a good sender out. The cost of a flood is bounded before this
    module, by the ingress budget of the worker that calls it (``workers.DrainWorker``).
+
+The bounds on the rates and times a target may carry are what keep its plan finite: the planner
+divides by the velocity and raises the move time to the fifth power, so 5e-324 m/s would plan an
+infinite move with NaN coefficients. With the velocity at least ``MIN_VELOCITY_M_PER_S`` and a
+distance inside the soft limits, every planned time is finite; the runtime then checks the
+planned duration against ``max_move_time_s`` (a slow velocity over a long distance) and refuses
+the target with the reason.
+
+Order: every target carries ``arrival_ns``, a stamp taken where it arrived (for a Zenoh put, the
+timestamp Zenoh's HLC gave it on receipt, before it waited in a ring; for a query, when it was
+taken). A target stamped before the newest accepted target is answered ``superseded`` and never
+planned, here and again in the runtime (``Daemon.submit_target``), so targets that queued during
+a flood cannot replace one accepted after them.
 
 Ids are compared as strings (``17`` and ``"17"`` are the same target). An id is remembered with
 its answer once it has been parsed, whether the target was accepted or rejected, in a bounded
@@ -26,7 +43,6 @@ retry with the same id after a pause is processed) and runtime errors.
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 import time
@@ -35,22 +51,31 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+from daemon.net.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object
+from daemon.net.payload import json_type as _json_type
 from daemon.runtime.api import TargetRequest, TargetResult
 
 # Rejection codes (stable, for machines; the reason is for people).
 OVERSIZE = "oversize"
 RATE = "rate"
-ENCODING = "encoding"
-JSON = "json"
-NON_FINITE = "non_finite"
-SCHEMA = "schema"
 TYPE = "type"
 LIMITS = "limits"
+SUPERSEDED = "superseded"    # arrived before the newest accepted target: never planned
 RUNTIME = "runtime"          # the runtime refused it (state, planning)
 RUNTIME_ERROR = "runtime_error"  # the runtime raised: not remembered, a retry runs again
-CODES = (OVERSIZE, RATE, ENCODING, JSON, NON_FINITE, SCHEMA, TYPE, LIMITS, RUNTIME, RUNTIME_ERROR)
+CODES = (OVERSIZE, RATE, ENCODING, JSON, NON_FINITE, SCHEMA, TYPE, LIMITS, SUPERSEDED, RUNTIME, RUNTIME_ERROR)
 
 OPTIONAL_FIELDS = ("move_time_s", "max_velocity_m_per_s")
+
+#: Shortest ``move_time_s`` a target may ask for: one 1 kHz tick. The planner never moves faster
+#: than the axis's limits allow, so a shorter request means "as fast as allowed", which asking for
+#: nothing already does; below it the quintic's T**5 underflows towards 0 (a division by zero).
+MIN_MOVE_TIME_S = 1.0e-3
+#: Slowest ``max_velocity_m_per_s`` a target may ask for: 1 mm/s. It keeps distance / velocity
+#: finite for every distance inside the soft limits (5e-324 m/s planned an infinite, NaN move);
+#: slower than this, any move worth making outlasts ``max_move_time_s`` anyway, which the runtime
+#: checks on the planned duration.
+MIN_VELOCITY_M_PER_S = 1.0e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,11 +97,7 @@ class TargetAnswer:
                 "duplicate": self.duplicate}
 
 
-class _Reject(Exception):
-    def __init__(self, code: str, reason: str) -> None:
-        super().__init__(reason)
-        self.code = code
-        self.reason = reason
+_Reject = PayloadError  # one exception type for the decoder's refusals and the validator's
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,22 +136,7 @@ class TargetValidator:
 
     # -- parsing ------------------------------------------------------------------------------
     def decode(self, data: bytes) -> dict[str, Any]:
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise _Reject(ENCODING, f"payload is not valid UTF-8 (byte 0x{data[exc.start]:02x} at offset "
-                                    f"{exc.start})") from None
-        try:
-            obj = json.loads(text, object_pairs_hook=_no_repeated_keys, parse_constant=_no_constants)
-        except _Reject:
-            raise
-        except json.JSONDecodeError as exc:
-            raise _Reject(JSON, f"payload is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-        except (ValueError, RecursionError) as exc:  # int too long, too deep
-            raise _Reject(JSON, f"payload is not valid JSON: {exc}") from None
-        if not isinstance(obj, dict):
-            raise _Reject(SCHEMA, f"payload must be a JSON object, got {_json_type(obj)}")
-        return obj
+        return decode_object(data)
 
     def target_id(self, obj: Mapping[str, Any]) -> str:
         if "id" not in obj:
@@ -154,7 +160,7 @@ class TargetValidator:
         except _Reject as rej:
             return rej.reason
 
-    def request(self, tid: str, obj: Mapping[str, Any]) -> TargetRequest:
+    def request(self, tid: str, obj: Mapping[str, Any], arrival_ns: int | None = None) -> TargetRequest:
         unknown = sorted(k for k in obj if k not in self.known_fields)
         if unknown:
             names = ", ".join(repr(k) for k in unknown)
@@ -175,48 +181,22 @@ class TargetValidator:
         move_time = None
         if obj.get("move_time_s") is not None:
             move_time = _number("move_time_s", obj["move_time_s"])
-            if not 0.0 < move_time <= self.max_move_time_s:
-                raise _Reject(LIMITS, f"move_time_s = {move_time:.6g} s must be > 0 and at most {self.max_move_time_s:g} s")
+            if not MIN_MOVE_TIME_S <= move_time <= self.max_move_time_s:
+                raise _Reject(LIMITS, f"move_time_s = {move_time:.6g} s must be > 0: at least {MIN_MOVE_TIME_S:g} s "
+                                      f"and at most {self.max_move_time_s:g} s")
         vmax = None
         if obj.get("max_velocity_m_per_s") is not None:
             vmax = _number("max_velocity_m_per_s", obj["max_velocity_m_per_s"])
-            if not vmax > 0.0:
-                raise _Reject(LIMITS, f"max_velocity_m_per_s = {vmax:.6g} m/s must be > 0")
+            if not vmax >= MIN_VELOCITY_M_PER_S:
+                raise _Reject(LIMITS, f"max_velocity_m_per_s = {vmax:.6g} m/s must be > 0: at least "
+                                      f"{MIN_VELOCITY_M_PER_S:g} m/s")
             for axis in positions:
                 limit = self.bounds[axis].velocity_m_per_s
                 if vmax > limit:
                     raise _Reject(LIMITS, f"max_velocity_m_per_s = {vmax:.6g} m/s exceeds axis {axis}'s configured "
                                           f"limit {limit:g} m/s (it can only lower it)")
-        return TargetRequest(target_id=tid, positions_m=positions, move_time_s=move_time, max_velocity_m_per_s=vmax)
-
-
-def _no_repeated_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in pairs:
-        if k in out:
-            raise _Reject(SCHEMA, f"field {k!r} appears more than once")
-        out[k] = v
-    return out
-
-
-def _no_constants(name: str) -> Any:
-    raise _Reject(NON_FINITE, f"payload contains {name}: values must be finite numbers (and {name} is not JSON)")
-
-
-def _json_type(v: Any) -> str:
-    if v is None:
-        return "null"
-    if isinstance(v, bool):
-        return "boolean"
-    if isinstance(v, (int, float)):
-        return "number"
-    if isinstance(v, str):
-        return "string"
-    if isinstance(v, list):
-        return "array"
-    if isinstance(v, dict):
-        return "object"
-    return type(v).__name__
+        return TargetRequest(target_id=tid, positions_m=positions, move_time_s=move_time, max_velocity_m_per_s=vmax,
+                             arrival_ns=arrival_ns)
 
 
 def _number(name: str, v: Any) -> float:
@@ -310,6 +290,7 @@ class TargetIntake:
         self.cache = DuplicateCache(duplicate_cache_size)
         self.counters = IntakeCounters()
         self._lock = threading.Lock()
+        self.newest_accepted_ns = -1  # arrival stamp of the newest target accepted through here
 
     @classmethod
     def from_config(cls, cfg, clock: Callable[[], float] = time.monotonic) -> TargetIntake:
@@ -317,12 +298,14 @@ class TargetIntake:
         return cls(TargetValidator.from_config(cfg), p.max_payload_bytes, p.max_rate_hz, p.rate_burst,
                    p.duplicate_cache_size, clock)
 
-    def handle_bytes(self, data: bytes, submit: Callable[[TargetRequest], TargetResult]) -> TargetAnswer:
-        return self.handle(len(data), lambda: data, submit)
+    def handle_bytes(self, data: bytes, submit: Callable[[TargetRequest], TargetResult],
+                     arrival_ns: int | None = None) -> TargetAnswer:
+        return self.handle(len(data), lambda: data, submit, arrival_ns)
 
     def handle(self, size: int, read: Callable[[], bytes],
-               submit: Callable[[TargetRequest], TargetResult]) -> TargetAnswer:
-        """``size`` is checked before ``read()`` copies the payload out of Zenoh."""
+               submit: Callable[[TargetRequest], TargetResult], arrival_ns: int | None = None) -> TargetAnswer:
+        """``size`` is checked before ``read()`` copies the payload out of Zenoh. ``arrival_ns``: where
+        the message arrived (module docstring, "Order"); None lets the runtime stamp it."""
         with self._lock:
             c = self.counters
             c.received += 1
@@ -337,7 +320,11 @@ class TargetIntake:
                 if earlier is not None:
                     c.duplicates += 1
                     return replace(earlier, duplicate=True, submitted=False)
-                req = self.validator.request(tid, obj)
+                req = self.validator.request(tid, obj, arrival_ns)
+                if arrival_ns is not None and arrival_ns < self.newest_accepted_ns:
+                    # Queued (in a ring, behind a flood) while a newer target was accepted: it must
+                    # not replace that one. Before the rate, so stale messages spend no tokens.
+                    raise _Reject(SUPERSEDED, superseded_reason(arrival_ns, self.newest_accepted_ns))
             except _Reject as rej:
                 answer = self._rejected(tid, rej.code, rej.reason)
                 if tid is not None:
@@ -354,10 +341,13 @@ class TargetIntake:
                                       submitted=True)
             if result.accepted:
                 c.accepted += 1
+                if arrival_ns is not None and arrival_ns > self.newest_accepted_ns:
+                    self.newest_accepted_ns = arrival_ns
                 answer = TargetAnswer(tid, True, replanned=result.replanned,
                                       planned_duration_s=result.planned_duration_s, submitted=True)
             else:
-                answer = self._rejected(tid, RUNTIME, result.reason or "rejected by the runtime", submitted=True)
+                answer = self._rejected(tid, SUPERSEDED if result.superseded else RUNTIME,
+                                        result.reason or "rejected by the runtime", submitted=True)
             self.cache.put(tid, answer)
             return answer
 
@@ -370,3 +360,8 @@ class TargetIntake:
     def _rejected(self, tid: str | None, code: str, reason: str, submitted: bool = False) -> TargetAnswer:
         self.counters.rejected[code] += 1
         return TargetAnswer(tid, False, code=code, reason=reason, submitted=submitted)
+
+
+def superseded_reason(arrival_ns: int, newest_ns: int) -> str:
+    return (f"superseded: a target that arrived {(newest_ns - arrival_ns) * 1e-6:.3f} ms after this one "
+            "was accepted first (targets are taken in the order they arrived)")

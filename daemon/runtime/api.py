@@ -23,6 +23,9 @@ class TargetRequest:
     positions_m: Mapping[str, float]            # any non-empty subset of the configured axes
     move_time_s: float | None = None            # ask for a longer move than the limits need
     max_velocity_m_per_s: float | None = None   # lower the planning velocity limit for this move
+    # Where it arrived, ns on the wall clock (a Zenoh put: its HLC timestamp on receipt); None:
+    # the runtime stamps it when called. One older than the newest accepted target is superseded.
+    arrival_ns: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,6 +34,7 @@ class TargetResult:
     reason: str = ""                            # why rejected; empty when accepted
     replanned: bool = False                     # accepted during a running move, replanned from it
     planned_duration_s: float = 0.0             # longest axis's move time
+    superseded: bool = False                    # rejected: it arrived before the newest accepted target
 
 
 @dataclass(slots=True)

@@ -8,6 +8,8 @@ the network face, and works when the network does not: a technician at the machi
 Requests: ``{"cmd": "status"}``; ``{"cmd": "enable"|"disable"|"reset", "axis": "x"}`` (axis
 optional: every axis); ``{"cmd": "controller", "kind": "pd"|"afc"}``; ``{"cmd": "gains"}``;
 ``{"cmd": "config"}``; ``{"cmd": "move", "id": "...", "positions_m": {"x": 0.12}, "move_time_s": ...}``.
+A line is decoded, checked and dispatched by ``daemon.runtime.requests.handle_line`` (the same
+decoder and rules as the Zenoh face); this module only moves lines.
 """
 
 from __future__ import annotations
@@ -36,17 +38,11 @@ def default_socket_path(cfg: DaemonConfig) -> Path:
 
 def move_request(cfg: DaemonConfig, req: dict[str, Any]) -> TargetRequest | str:
     """A ``move`` request (``positions_m: {axis: metres}``) to a ``TargetRequest``, or the reason
-    it is refused. The same validator as a target over Zenoh (``daemon.net.targets``): finite
-    numbers, known axes, inside the soft limits less the margin, a sane move time."""
+    it is refused (``daemon.runtime.requests.move_request``: a Zenoh target's validator)."""
     from daemon.net.targets import TargetValidator
+    from daemon.runtime import requests
 
-    positions = req.get("positions_m")
-    if not isinstance(positions, dict) or not positions:
-        return "positions_m must be a non-empty object {axis: metres}"
-    obj = {f"{axis}_m": value for axis, value in positions.items()}
-    if req.get("move_time_s") is not None:
-        obj["move_time_s"] = req["move_time_s"]
-    return TargetValidator.from_config(cfg).check(str(req.get("id") or "ctl"), obj)
+    return requests.move_request(TargetValidator.from_config(cfg), req)
 
 
 class ControlServer:
@@ -98,22 +94,14 @@ class ControlServer:
                 return
 
     def handle_request(self, line: bytes) -> dict[str, Any]:
-        try:
-            req = json.loads(line)
-        except (ValueError, UnicodeDecodeError) as err:
-            return {"ok": False, "error": f"not JSON: {err}"}
-        if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
-            return {"ok": False, "error": 'a request is a JSON object with a "cmd" string'}
-        cmd = req.pop("cmd")
-        self.log.info("control request", cmd=cmd, args=req)
-        if cmd == "move":
-            target = move_request(self.cfg, req)
-            if isinstance(target, str):
-                return {"ok": False, "error": target}
-            r = self.handle.submit_target(target)
-            return {"ok": r.accepted, "error": r.reason or None, "replanned": r.replanned,
-                    "planned_duration_s": r.planned_duration_s}
-        return self.handle.command(cmd, req)
+        """The reply to one request line; never raises (``requests.handle_line``)."""
+        from daemon.net.targets import TargetValidator
+        from daemon.runtime import requests
+
+        validator = getattr(self, "_validator", None)
+        if validator is None:
+            validator = self._validator = TargetValidator.from_config(self.cfg)
+        return requests.handle_line(line, self.handle, validator, tuple(self.cfg.axes), self.log)
 
     def close(self) -> None:
         self._stop.set()

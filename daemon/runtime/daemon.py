@@ -11,6 +11,11 @@ Threads:
 
 Everything a caller may do goes through ``submit_target`` and ``command``; both validate, then
 either post to the tick and wait for its answer (a few ms) or return the reason at once.
+
+Targets are taken in the order they arrived: each carries ``arrival_ns`` (stamped where it
+arrived, or here on entry), the stamps are kept monotonic like a hybrid logical clock (never
+less than one given or seen), and a target stamped before the newest accepted one is refused
+``superseded`` under the same lock that accepts, so none queued behind a flood can replace it.
 """
 
 from __future__ import annotations
@@ -64,6 +69,12 @@ class Daemon:
         self._serials = itertools.count(1)
         self.target_ids: dict[int, str] = {}  # serial -> the caller's target id
         self.lockstep = False
+        self._order_lock = threading.Lock()   # check order, plan, apply, record: one target at a time
+        self._stamp_lock = threading.Lock()
+        self._last_stamp_ns = 0
+        self.newest_accepted_ns = -1          # arrival stamp of the newest accepted target
+        self.newest_accepted_id: str | None = None
+        self.superseded = 0                   # targets refused because a newer one was accepted
 
     # -- start and stop ---------------------------------------------------------------------------
     @property
@@ -194,7 +205,43 @@ class Daemon:
             time.sleep(0.0005)
         return msg
 
+    def arrival_ns(self, observed_ns: int | None = None) -> int:
+        """A stamp for a target arriving now (wall-clock ns, strictly above every stamp given or
+        ``observed_ns`` seen: a clock step back or a peer's clock ahead cannot reorder arrivals)."""
+        with self._stamp_lock:
+            t = time.time_ns()
+            last = self._last_stamp_ns
+            if observed_ns is not None and observed_ns > last:
+                last = observed_ns
+            if t <= last:
+                t = last + 1
+            self._last_stamp_ns = t
+            return t
+
+    def _observe_stamp(self, stamp_ns: int) -> None:
+        with self._stamp_lock:
+            if stamp_ns > self._last_stamp_ns:
+                self._last_stamp_ns = stamp_ns
+
     def submit_target(self, request: TargetRequest) -> TargetResult:
+        arrival = request.arrival_ns
+        if arrival is None:
+            arrival = self.arrival_ns()
+        else:
+            self._observe_stamp(arrival)
+        with self._order_lock:
+            if arrival < self.newest_accepted_ns:
+                self.superseded += 1
+                return self._rejected(request, f"superseded: target {self.newest_accepted_id!r} arrived "
+                                               f"{(self.newest_accepted_ns - arrival) * 1e-6:.3f} ms after this one "
+                                               "and was accepted first", superseded=True)
+            result = self._submit_in_order(request)
+            if result.accepted:
+                self.newest_accepted_ns = arrival
+                self.newest_accepted_id = request.target_id
+            return result
+
+    def _submit_in_order(self, request: TargetRequest) -> TargetResult:
         loop, planner = self.loop, self.planner
         if loop is None or planner is None or not self.loop_alive:
             return self._rejected(request, "the daemon is not running")
@@ -223,10 +270,13 @@ class Daemon:
         self.target_ids.pop(serial, None)
         return self._rejected(request, reason)
 
-    def _rejected(self, request: TargetRequest, reason: str) -> TargetResult:
+    def _rejected(self, request: TargetRequest, reason: str, superseded: bool = False) -> TargetResult:
         t = self.loop.t_s if self.loop is not None else 0.0
-        self.outbox.put(Event("rejected", t, request.target_id, None, {"reason": reason}))
-        return TargetResult(False, reason)
+        data: dict[str, Any] = {"reason": reason}
+        if superseded:
+            data["superseded"] = True
+        self.outbox.put(Event("rejected", t, request.target_id, None, data))
+        return TargetResult(False, reason, superseded=superseded)
 
     # -- the handle: commands ---------------------------------------------------------------------
     def _axis_index(self, args: Mapping[str, Any]) -> int:
@@ -258,7 +308,7 @@ class Daemon:
             if name == "reset":
                 return self._run_command(Command(CommandKind.RESET, axis))
             if name == "controller":
-                kind = str(args.get("kind", "")).lower()
+                kind = args.get("kind")  # case-sensitive, as on every face ("PD" is refused)
                 if kind not in {k.value for k in ControllerKind}:
                     return {"ok": False, "error": f"controller kind must be one of {[k.value for k in ControllerKind]}"}
                 return self._run_command(Command(CommandKind.SELECT, axis, ControllerKind(kind)))
@@ -268,8 +318,11 @@ class Daemon:
                                       "status, gains, config"}
 
     def _run_command(self, cmd: Command) -> dict[str, Any]:
+        """``axes``: what the command did to each axis it named (``enabled``, ``unchanged``, ...):
+        a refused command changed none of them (reset excepted, see ``ControlLoop._command``)."""
         self._post_and_wait(cmd)
-        out: dict[str, Any] = {"ok": cmd.ok, "states": self.axis_states()}
+        out: dict[str, Any] = {"ok": cmd.ok, "axes": dict(cmd.result) if isinstance(cmd.result, dict) else {},
+                               "states": self.axis_states()}
         if not cmd.ok:
             out["error"] = cmd.reason
         return out
@@ -316,6 +369,7 @@ class Daemon:
         return {
             "machine": self.machine, "state": machine_state(states).name, "running": self.loop_alive,
             "lockstep": self.lockstep, "t_s": loop.t_s, "axes": axes, "faults": self.active_faults(),
+            "targets": {"newest_accepted_id": self.newest_accepted_id, "superseded": self.superseded},
             "loop": {"ticks": clock.ticks, "overruns": clock.overruns, "skipped_deadlines": clock.skipped_deadlines,
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},

@@ -23,6 +23,8 @@ class FaultCode(enum.IntEnum):
     VALVE_FAILSAFE = 9
     HAL_DEVICE = 10
     STARTUP = 11
+    # 12 and 13 left free for the plausibility codes of a parallel change (issue 10, defect 1).
+    CONTROL_NONFINITE = 14
 
     @property
     def label(self) -> str:
@@ -42,6 +44,7 @@ _MESSAGES = {
     FaultCode.VALVE_FAILSAFE: "valve amplifier went fail-safe on its own (its command watchdog or a valve fault)",
     FaultCode.HAL_DEVICE: "device fault reported by the HAL: {detail}",
     FaultCode.STARTUP: "no good samples within {a:.1f} s of start-up",
+    FaultCode.CONTROL_NONFINITE: "control output not finite: {detail}; the valve got the safe output instead",
 }
 
 # Sub-reasons recorded as the ``a`` value for codes whose detail is categorical.
@@ -53,6 +56,9 @@ PRESSURE_INVALID_ROD = 2.0
 PRESSURE_OUT_HEAD = 3.0     # b: the head pressure in Pa
 PRESSURE_OUT_ROD = 4.0      # b: the rod pressure in Pa
 PRESSURE_SUPPLY_LOST = 5.0  # b: p_head + p_rod in Pa
+NONFINITE_CURRENT = 1.0     # the valve current the controller computed (b: its value)
+NONFINITE_REFERENCE = 2.0   # the reference position it followed (b: its value)
+NONFINITE_RAISED = 3.0      # the arithmetic of the control step or the write raised (detail: what)
 
 
 def _implausible(a: float, b: float) -> str:
@@ -75,6 +81,14 @@ def _pressure(a: float, b: float) -> str:
     return f"p_head + p_rod = {b / 1e6:.2f} MPa: supply pressure lost"
 
 
+def _nonfinite(a: float, b: float, detail: str) -> str:
+    if a == NONFINITE_CURRENT:
+        return f"valve current {b!r} A"
+    if a == NONFINITE_REFERENCE:
+        return f"reference position {b!r} m"
+    return f"the control step raised {detail or 'an arithmetic error'}"
+
+
 def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail: str = "") -> str:
     """The human-readable message for a recorded fault (off the tick: it formats strings)."""
     code = FaultCode(code)
@@ -82,6 +96,8 @@ def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail:
         detail = _implausible(a, b)
     elif code is FaultCode.PRESSURE_RANGE:
         detail = _pressure(a, b)
+    elif code is FaultCode.CONTROL_NONFINITE:
+        detail = _nonfinite(a, b, detail)
     template = _MESSAGES.get(code, code.label)
     return template.format(a=a, b=b, a_ms=a * 1e3, b_ms=b * 1e3, a_mm=a * 1e3, b_mm=b * 1e3, a_mA=a * 1e3,
                            detail=detail or "no detail")

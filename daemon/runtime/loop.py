@@ -12,6 +12,12 @@ the safe output in tick k: the faulted axis's valve command is disabled and zero
 axis is disabled with it (the blade's axes act together). HAL link errors fault every axis and
 call ``backend.safe()``, which never raises.
 
+The write path is the last line of defence against a bad number: every command about to be
+written is checked finite (and, when enabled, the reference it follows), and a NaN or an infinity
+is the fault ``control_nonfinite`` with the safe output in that tick; an arithmetic error raised
+by the control step or by the backend's encoder is the same fault on every axis. Neither ends the
+loop thread (a NaN once reached the wire encoder and killed it).
+
 The tick never blocks, logs, formats strings or touches the network. Other threads reach it only
 through the mailbox (``daemon/runtime/mailbox.py``); it reports through the event ring and the
 telemetry ring. Its only allocations on a steady tick are the floats of the arithmetic; commands,
@@ -31,7 +37,7 @@ from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
-from daemon.runtime.faults import FaultCode
+from daemon.runtime.faults import NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
@@ -45,6 +51,8 @@ _EV_STATE, _EV_FAULT, _EV_APPLIED, _EV_LATE = (int(TickEvent.STATE), int(TickEve
 _EV_AXIS_INPOS, _EV_INPOS, _EV_ABORTED = (int(TickEvent.AXIS_IN_POSITION), int(TickEvent.IN_POSITION),
                                           int(TickEvent.ABORTED))
 _EV_RESET, _EV_COMMAND = int(TickEvent.RESET), int(TickEvent.COMMAND)
+_NONFINITE = int(FaultCode.CONTROL_NONFINITE)
+_INF = math.inf
 
 
 #: How long after its start time a planned move may still be taken (see ``_apply_move``).
@@ -171,12 +179,45 @@ class ControlLoop:
             self.pending_move = None
             self._apply_move(pm, t_s)
         if samples is not None:
-            self._control(samples, t_s)
+            try:
+                self._control(samples, t_s)
+            except (ArithmeticError, ValueError) as err:  # a NaN/overflow the step could not take
+                self._control_raised(err, t_s)
+            self._guard_outputs(t_s)
             try:
                 backend.write(self.commands)
             except HalError as err:
                 self._link_lost(err, t_s)
+            except (ArithmeticError, ValueError) as err:  # the encoder refused a value: safe, not dead
+                self._control_raised(err, t_s)
+                backend.safe()
         self._record(t_s)
+
+    def _guard_outputs(self, t_s: float) -> None:
+        """Every command about to be written is finite; a NaN or an infinity faults its axis with
+        the safe output now (and the others stop with it). Two comparisons per axis: a NaN fails
+        both, an infinity one."""
+        inf = _INF
+        bad = False
+        for slot in self.slots:
+            c = slot.command
+            i_A = c.current_A
+            if not -inf < i_A < inf:
+                self._fault(slot, _NONFINITE, t_s, NONFINITE_CURRENT, i_A)
+                bad = True
+            elif c.enable:
+                p_m = slot.ctrl.trajectory.position_m
+                if not -inf < p_m < inf:
+                    self._fault(slot, _NONFINITE, t_s, NONFINITE_REFERENCE, p_m)
+                    bad = True
+        if bad:
+            for slot in self.slots:
+                if slot.state == _ENABLED or slot.state == _MOVING:
+                    self._disable(slot, t_s, int(AbortReason.FAULT))
+
+    def _control_raised(self, err: BaseException, t_s: float) -> None:
+        """The control step or the write raised on a bad number: every axis safe, the loop lives."""
+        self.fault_all(FaultCode.CONTROL_NONFINITE, t_s, NONFINITE_RAISED, 0.0, type(err).__name__)
 
     def _control(self, samples: Sequence, t_s: float) -> None:
         faulted_now = False
@@ -289,6 +330,11 @@ class ControlLoop:
             self.events.record(_EV_LATE, t_s, -1, 0, pm.serial, pm.t_apply_s)
             pm.finish(False, "planned too late for its start time", retry=True)
             return
+        if pm.serial:
+            for slot in slots:  # no axis takes a target while the machine is FAULT, named or not
+                if slot.state == _FAULT:
+                    pm.finish(False, "the machine is FAULT: reset first")
+                    return
         for idx in pm.axes:
             if slots[idx].state not in (_ENABLED, _MOVING):
                 pm.finish(False, f"axis {slots[idx].name} is {AxisState(slots[idx].state).name}")
@@ -331,6 +377,9 @@ class ControlLoop:
                 self._command(msg, t_s, samples)
 
     def _command(self, cmd: Command, t_s: float, samples) -> None:
+        """All the axes a command names or none: every refusal is found before anything is applied
+        (reset excepted: each axis's own condition decides it). ``cmd.result`` is the outcome per
+        axis, so the reply says exactly what happened."""
         targets = self.slots if cmd.axis < 0 else (self.slots[cmd.axis],)
         kind = cmd.kind
         refused = []
@@ -343,28 +392,58 @@ class ControlLoop:
             else:
                 cmd.finish(result is None, "" if result is None else str(result))
             return
+        outcome: dict[str, str] = {}
+        cmd.result = outcome
+        # Check every axis first.
+        if kind == CommandKind.ENABLE:
+            faulted = [s.name for s in self.slots if s.state == _FAULT]
+            if faulted:  # the machine is FAULT: no axis is enabled until reset, named or not
+                refused.append(f"the machine is FAULT ({', '.join(faulted)} in FAULT): reset first")
+            elif samples is None:
+                refused.append(f"HAL link down ({self.link_error})")
+            for slot in targets:
+                if slot.state == _INIT:
+                    refused.append(f"{slot.name} is INIT: no good samples yet")
+        elif kind == CommandKind.SELECT:
+            for slot in targets:
+                if slot.state == _MOVING:
+                    refused.append(f"{slot.name} is MOVING: switch controllers at rest")
+        if refused and kind != CommandKind.RESET:
+            for slot in targets:
+                outcome[slot.name] = "unchanged"
+        # Then apply to all of them.
         for slot in targets:
+            if refused and kind != CommandKind.RESET:
+                break
             st = slot.state
             if kind == CommandKind.ENABLE:
-                if st == _DISABLED and samples is not None:
+                if st == _DISABLED:
                     slot.ctrl.start(samples[slot.index], t_s)
                     slot.safety.restart_control()
                     slot.gen += 1
                     self._set_state(slot, _ENABLED, t_s)
-                elif st not in (_ENABLED, _MOVING):
-                    refused.append(f"{slot.name} is {AxisState(st).name}" + (": reset first" if st == _FAULT else ""))
+                    outcome[slot.name] = "enabled"
+                else:
+                    outcome[slot.name] = "already enabled"
             elif kind == CommandKind.DISABLE:
                 # An axis in a controlled stop disables itself at rest (ApplyMove.then_disable).
                 if st in (_ENABLED, _MOVING) and not slot.pending_disable:
                     self._disable(slot, t_s, int(AbortReason.DISABLED))
+                    outcome[slot.name] = "disabled"
+                elif slot.pending_disable:
+                    outcome[slot.name] = "stopping, then disabled"
+                else:
+                    outcome[slot.name] = "unchanged"
             elif kind == CommandKind.RESET:
                 if st == _FAULT:
+                    before = len(refused)
                     self._reset(slot, t_s, samples, refused)
-            elif kind == CommandKind.SELECT:
-                if st == _MOVING:
-                    refused.append(f"{slot.name} is MOVING: switch controllers at rest")
+                    outcome[slot.name] = "reset" if len(refused) == before else "still FAULT"
                 else:
-                    slot.ctrl.select(cmd.arg)
+                    outcome[slot.name] = "unchanged"
+            elif kind == CommandKind.SELECT:
+                slot.ctrl.select(cmd.arg)
+                outcome[slot.name] = "selected"
         if kind == CommandKind.RESET and samples is not None and not refused:
             self.link_ok = True
             self.overrun_streak = 0
