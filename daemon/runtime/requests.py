@@ -47,7 +47,7 @@ def move_request(validator: TargetValidator, req: Mapping[str, Any]) -> TargetRe
         if req.get(name) is not None:
             obj[name] = req[name]
     try:
-        tid = validator.target_id({"id": req.get("id") or DEFAULT_MOVE_ID})
+        tid = validator.target_id({"id": DEFAULT_MOVE_ID if req.get("id") is None else req["id"]})
         return validator.request(tid, obj)
     except PayloadError as rej:
         return rej.reason
