@@ -21,8 +21,8 @@ from daemon.control.controllers import ControllerKind
 from daemon.net import commands
 from daemon.net import targets as T
 from daemon.net.payload import MAX_DEPTH
-from daemon.net.targets import TargetIntake, TargetValidator
 from daemon.net.service import ZenohService
+from daemon.net.targets import TargetIntake, TargetValidator
 from daemon.runtime import requests
 from daemon.runtime.api import TargetRequest, TargetResult
 from daemon.runtime.control_socket import ControlServer, request

@@ -62,7 +62,9 @@ class RuntimeHandle(Protocol):
 
     def command(self, name: str, args: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """``enable``/``disable``/``reset`` (optional ``axis``), ``controller`` (``kind``: pd|afc),
-        ``gains``, ``config``, ``status``. Returns ``{"ok": bool, ...}`` (``error`` when not ok)."""
+        ``gains``, ``config``, ``status``. Returns ``{"ok": bool, ...}`` (``error`` when not ok); for
+        enable/disable/reset/controller also ``axes``, what it did to each axis it named: a refused
+        command changed none of them."""
         ...
 
     def status(self) -> dict[str, Any]:
