@@ -286,6 +286,22 @@ def test_a_target_older_than_the_newest_accepted_is_superseded(cfg):
         d.close()
 
 
+def test_a_socket_target_is_ordered_after_a_queued_put_whose_sender_clock_runs_ahead(cfg):
+    """Zenoh's HLC keeps a sender's timestamp (up to its 500 ms delta ahead); a target stamped by
+    the daemon itself (control socket, script) is stamped from that same clock, so a put queued
+    before it cannot supersede it."""
+    d, _ = enabled(cfg, run_loop=True)
+    try:
+        ahead_ns = time.time_ns() + 300_000_000  # the queued put's stamp: its sender runs 300 ms ahead
+        d.add_arrival_clock(lambda: ahead_ns + 1)  # the session's HLC has seen it
+        assert d.submit_target(TargetRequest("socket", {"x": 0.2})).accepted
+        r = d.submit_target(TargetRequest("queued-put", {"x": 0.1}, arrival_ns=ahead_ns))
+        assert not r.accepted and r.superseded
+        assert d.loop.slots[0].target_m == pytest.approx(0.2)
+    finally:
+        d.close()
+
+
 def test_the_intake_refuses_stale_targets_before_the_rate_and_remembers_why(cfg):
     it = TargetIntake.from_config(cfg)
     submitted = []

@@ -29,7 +29,8 @@ answer was suppressed can see that it was.
 
 Order: the session runs Zenoh's hybrid logical clock (``timestamping`` on, ``session.py``), so
 every put is stamped when the daemon's Zenoh receives it, before it waits in the ring; a query is
-stamped from the same clock when its worker takes it. The stamp is the target's ``arrival_ns``:
+stamped from the same clock when its worker takes it, and so is a target the daemon stamps
+itself (control socket, script: ``Daemon.add_arrival_clock``). The stamp is the target's ``arrival_ns``:
 a target that queued in a ring while a newer one was accepted is refused ``superseded``
 (``targets.TargetIntake``, ``Daemon.submit_target``), never applied after it.
 """
@@ -134,6 +135,9 @@ class ZenohService:
         if not self._listening:
             self.handle.add_event_listener(self._on_event)
             self._listening = True
+        add_clock = getattr(self.handle, "add_arrival_clock", None)  # the Daemon's; a fake may lack it
+        if add_clock is not None:
+            add_clock(self._hlc_now_ns)
         self._token = s.liveliness().declare_token(k.alive)
 
     def close(self, timeout_s: float = 2.0) -> None:
@@ -141,6 +145,9 @@ class ZenohService:
         if self._closed:
             return
         self._closed = True  # the event listener stays registered (the contract has no remove): it goes quiet
+        remove_clock = getattr(self.handle, "remove_arrival_clock", None)
+        if remove_clock is not None:
+            remove_clock(self._hlc_now_ns)
         if self._token is not None:
             _quiet(self._token.undeclare)
         for w in self._workers:
@@ -197,6 +204,9 @@ class ZenohService:
         query.reply(self.keys.targets, dumps(answer.to_json()), encoding=JSON)
         if not answer.submitted:
             self._announce(answer, "query")
+
+    def _hlc_now_ns(self) -> int:
+        return self._arrival_ns(None)
 
     def _arrival_ns(self, ts) -> int:
         """A put's Zenoh timestamp (given on receipt; NTP64 since the UNIX epoch) in wall-clock ns;

@@ -75,6 +75,7 @@ class Daemon:
         self.newest_accepted_ns = -1          # arrival stamp of the newest accepted target
         self.newest_accepted_id: str | None = None
         self.superseded = 0                   # targets refused because a newer one was accepted
+        self._arrival_clocks: list[Callable[[], int]] = []  # e.g. the Zenoh session's HLC (ns)
 
     # -- start and stop ---------------------------------------------------------------------------
     @property
@@ -205,11 +206,27 @@ class Daemon:
             time.sleep(0.0005)
         return msg
 
+    def add_arrival_clock(self, now_ns: Callable[[], int]) -> None:
+        """Another clock that stamps targets before they reach here (the Zenoh session's HLC):
+        stamps given here are never below it, so a target through the control socket is ordered
+        after a Zenoh put that arrived before it, even one whose sender's clock runs ahead."""
+        self._arrival_clocks.append(now_ns)
+
+    def remove_arrival_clock(self, now_ns: Callable[[], int]) -> None:
+        if now_ns in self._arrival_clocks:
+            self._arrival_clocks.remove(now_ns)
+
     def arrival_ns(self, observed_ns: int | None = None) -> int:
         """A stamp for a target arriving now (wall-clock ns, strictly above every stamp given or
         ``observed_ns`` seen: a clock step back or a peer's clock ahead cannot reorder arrivals)."""
+        others = []
+        for clock in list(self._arrival_clocks):
+            try:
+                others.append(clock())
+            except Exception:  # noqa: BLE001 - a closing session: its clock no longer counts
+                continue
         with self._stamp_lock:
-            t = time.time_ns()
+            t = max(time.time_ns(), *others) if others else time.time_ns()
             last = self._last_stamp_ns
             if observed_ns is not None and observed_ns > last:
                 last = observed_ns
