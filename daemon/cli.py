@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from daemon.config import ConfigError, DaemonConfig, load_config
+from daemon.config import ConfigError, DaemonConfig, check_config, load_config
 
 
 def _add_config(p: argparse.ArgumentParser) -> None:
@@ -26,8 +26,11 @@ def _config(args: argparse.Namespace) -> DaemonConfig:
 
 
 def cmd_check_config(args: argparse.Namespace) -> int:
+    """Everything start-up checks before it opens anything: the config model (ranges, orderings,
+    cross-field checks) and the HAL backend's own option validation (``HalBackend.validate_options``,
+    the code the backend runs when it is created)."""
     try:
-        cfg = load_config(args.file)
+        cfg = check_config(load_config(args.file, args.set), str(args.file))
     except ConfigError as exc:
         print(f"{exc.source}: INVALID", file=sys.stderr)
         for path, reason in exc.errors:
@@ -103,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check-config", help="validate a config file; print every error with its field path")
     c.add_argument("file", type=Path)
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value first, as for run (hal.options.port=47111); repeatable")
     c.set_defaults(func=cmd_check_config)
 
     t = sub.add_parser("tune", help="gain design (Studenny + observer rules), like the paper's Table II")
@@ -141,11 +146,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from hal.errors import HalConfigError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
+        return 2
+    except HalConfigError as exc:  # e.g. an unknown --hal name: the message lists every backend there is
+        print(f"hydrotrack {args.command}: {exc}", file=sys.stderr)
         return 2
 
 

@@ -4,17 +4,24 @@ Per-axis settings common to all axes go in ``[axis_defaults]``; ``[axes.<name>]`
 and overrides what differs (deep-merged over the defaults). Unknown keys are errors, so a typo
 never silently falls back to a default. ``load_config`` raises ``ConfigError`` whose ``errors``
 are (field path, reason) pairs, which ``hydrotrack check-config`` prints one per line.
+
+Every number must be finite (``allow_inf_nan=False`` on every model: no setting here means
+anything at infinity, and an infinite time-out or window silently turns its check off). Every
+bound has a range with its physical reason next to it; checks between fields (ordering, margins
+inside the stroke, memory of the telemetry ring) run in the models' ``after`` validators and name
+the field they blame (``_cross``).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from daemon.control.controllers import ControllerKind
 from daemon.net.config import TargetPolicy, ZenohConfig
@@ -31,83 +38,116 @@ def default_config_path() -> Path:
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+_CROSS_TAG = "@"  # a cross-field message: "@rel.path: reason", one per line (see parse_config)
+
+
+def _cross(errors: list[tuple[str, str]]) -> None:
+    """Raise the cross-field errors of one model, each with the path (relative to the model) of
+    the field it blames, so ``parse_config`` reports ``axes.x.safety.following_error_m: ...``
+    rather than the model as a whole."""
+    if errors:
+        raise ValueError("\n".join(f"{_CROSS_TAG}{path}: {reason}" for path, reason in errors))
 
 
 class Mechanics(_Strict):
     """What the controller knows about the axis: nominal values from the drawings/commissioning."""
 
-    mass_kg: float = Field(25.0, gt=0, description="equivalent moving mass M (eq. 1)")
-    head_area_m2: float = Field(1.140e-3, gt=0, description="A_h, 38.1 mm bore")
-    rod_area_m2: float = Field(0.942e-3, gt=0, description="A_r, annulus with a 15.9 mm rod")
-    stroke_m: float = Field(0.30, gt=0)
+    # Upper bounds: a cutter carriage on a 2-axis manipulator, generously; a value beyond them is a
+    # unit slip (g for kg, mm^2 for m^2), not a bigger machine.
+    mass_kg: float = Field(25.0, gt=0, le=1000.0, description="equivalent moving mass M (eq. 1)")
+    head_area_m2: float = Field(1.140e-3, gt=0, le=0.1, description="A_h, 38.1 mm bore (0.1 m^2: a 357 mm bore)")
+    rod_area_m2: float = Field(0.942e-3, gt=0, le=0.1, description="A_r, annulus with a 15.9 mm rod")
+    stroke_m: float = Field(0.30, gt=0, le=5.0, description="usable travel between the end stops")
 
     @model_validator(mode="after")
     def _areas(self) -> Mechanics:
         if self.rod_area_m2 >= self.head_area_m2:
-            raise ValueError("rod_area_m2 must be smaller than head_area_m2 (single-rod cylinder)")
+            _cross([("rod_area_m2", "must be smaller than head_area_m2 (single-rod cylinder)")])
         return self
 
 
 class Limits(_Strict):
-    soft_min_m: float = 0.010
-    soft_max_m: float = 0.290
-    velocity_m_per_s: float = Field(0.40, gt=0, description="trajectory planning limit")
-    accel_m_per_s2: float = Field(6.0, gt=0, description="trajectory planning limit")
+    soft_min_m: float = Field(0.010, ge=0, description="inside [0, mechanics.stroke_m] (checked by the axis)")
+    soft_max_m: float = Field(0.290, gt=0)
+    # A valve-driven cylinder moves at tenths of a metre per second; 5 m/s and 200 m/s^2 (20 g)
+    # are beyond any electrohydraulic axis, so a larger value is a typo that would plan moves
+    # the valve cannot follow (and the following-error check would then fault every move).
+    velocity_m_per_s: float = Field(0.40, gt=0, le=5.0, description="trajectory planning limit")
+    accel_m_per_s2: float = Field(6.0, gt=0, le=200.0, description="trajectory planning limit")
 
     @model_validator(mode="after")
     def _order(self) -> Limits:
         if not self.soft_min_m < self.soft_max_m:
-            raise ValueError("soft_min_m must be below soft_max_m")
+            _cross([("soft_min_m", "soft_min_m must be below soft_max_m")])
         return self
 
 
 class Valve(_Strict):
-    rated_current_mA: float = Field(35.0, gt=0, description="nominal full-flow current (paper: 2.5 mA is 7 %)")
+    # Servo valves are rated in tens of mA, proportional valves up to a few A; 1 A is the
+    # CiA 408 backend's own bound (hal/canopen/options.py).
+    rated_current_mA: float = Field(35.0, gt=0, le=1000.0, description="nominal full-flow current (paper: 2.5 mA is 7 %)")
 
 
 class Design(_Strict):
     """Inputs of the gain design (paper section VI-B, VI-C; ``hydrotrack tune`` prints the result)."""
 
-    natural_frequency_rad_s: float = Field(100.0, gt=0, description="omega_n of eq. 26 (paper: 100)")
-    damping_ratio: float = Field(0.7, gt=0, description="zeta of eq. 26 (paper: 0.7)")
+    # omega_n: a loop sampled at 1 kHz cannot be designed past ~1/10 of the sampling rate in rad/s
+    # (2000 rad/s is already 1/3 of the Nyquist frequency); zeta past 10 is no longer a design.
+    natural_frequency_rad_s: float = Field(100.0, gt=0, le=2000.0, description="omega_n of eq. 26 (paper: 100)")
+    damping_ratio: float = Field(0.7, gt=0, le=10.0, description="zeta of eq. 26 (paper: 0.7)")
     full_current_accel_error_m_per_s2: float = Field(
-        35.0, gt=0, description="acceleration error that uses the whole rated current: K3 = i_rated / this (eq. 28)")
-    observer_speed_factor: float = Field(4.0, ge=1, description="observers this many times faster than the loop")
+        35.0, gt=0, le=1000.0,
+        description="acceleration error that uses the whole rated current: K3 = i_rated / this (eq. 28)")
+    observer_speed_factor: float = Field(4.0, ge=1, le=100.0, description="observers this many times faster than the loop")
     friction_exponent: float = Field(1.5, gt=1, lt=2, description="mu of eq. 8 (paper: 1.5)")
-    threshold_velocity_m_per_s: float = Field(0.02, gt=0, description="D_v of eq. 15 (paper: 0.02 m/s)")
-    design_move_m: float = Field(0.05, gt=0, description="typical move whose velocity profile sets k via eq. 14")
-    design_move_duration_s: float = Field(0.5, gt=0)
+    threshold_velocity_m_per_s: float = Field(0.02, gt=0, le=5.0, description="D_v of eq. 15 (paper: 0.02 m/s)")
+    design_move_m: float = Field(0.05, gt=0, le=5.0, description="typical move whose velocity profile sets k via eq. 14")
+    design_move_duration_s: float = Field(0.5, gt=0, le=60.0)
+
+
+# Gain ceilings, 100x the paper's Table II values (1e4 mA/m, 110 mA/(m/s), 1 mA/(m/s^2)): at 1e6
+# mA/m one 25 um sensor count alone commands 25 mA, about the rated current, so the loop is a
+# relay; past these a gain is a unit slip, never a tuning (the searches stay far inside them).
+_K1_MAX = 1.0e6
+_K2_MAX = 1.0e4
+_K3_MAX = 100.0
 
 
 class AfcGains(_Strict):
     """Acceleration-feedback gains; a field left out takes the designed value (``hydrotrack tune``)."""
 
-    k1_mA_per_m: float | None = Field(None, gt=0)
-    k2_mA_per_m_per_s: float | None = Field(None, ge=0)
-    k3_mA_per_m_per_s2: float | None = Field(None, ge=0)
+    k1_mA_per_m: float | None = Field(None, gt=0, le=_K1_MAX)
+    k2_mA_per_m_per_s: float | None = Field(None, ge=0, le=_K2_MAX)
+    k3_mA_per_m_per_s2: float | None = Field(None, ge=0, le=_K3_MAX)
     note: str = ""
 
 
 class PdGains(_Strict):
-    k1_mA_per_m: float = Field(1.0e4, gt=0, description="paper Table II: 1e4 mA/m")
-    k2_mA_per_m_per_s: float = Field(110.0, ge=0, description="paper Table II: 110 mA/(m/s)")
+    k1_mA_per_m: float = Field(1.0e4, gt=0, le=_K1_MAX, description="paper Table II: 1e4 mA/m")
+    k2_mA_per_m_per_s: float = Field(110.0, ge=0, le=_K2_MAX, description="paper Table II: 110 mA/(m/s)")
     note: str = ""
 
 
 class ObserverGains(_Strict):
     """Observer gains; left out, they take the designed values."""
 
-    velocity_gain_rad_s: float | None = Field(None, gt=0, description="k_v (paper: 500)")
-    friction_gain: float | None = Field(None, gt=0, description="k of eq. 8")
-    max_gap_s: float = Field(0.004, gt=0, description="longest sample gap the observer integrates over")
+    # The observer caps its per-step gain at 1 (daemon/control/observer.py), so a big k_v is safe
+    # numerically; 1e5 rad/s is 100x the sampling rate, past which the filter is no filter at all.
+    velocity_gain_rad_s: float | None = Field(None, gt=0, le=1.0e5, description="k_v (paper: 500)")
+    friction_gain: float | None = Field(None, gt=0, le=1.0e7, description="k of eq. 8 (3300 N*(s/m)^mu here)")
+    max_gap_s: float = Field(0.004, gt=0, le=0.1, description="longest sample gap the observer integrates over")
 
 
 class Controller(_Strict):
     kind: ControllerKind = ControllerKind.AFC
-    threshold_current_mA: float = Field(0.0, ge=0, description="i_th of eq. 34 (from the quasi-static test)")
+    # i_th is a fraction of the rated current (paper: ~2.2 of 35 mA); the axis checks it against
+    # valve.rated_current_mA.
+    threshold_current_mA: float = Field(0.0, ge=0, le=1000.0, description="i_th of eq. 34 (from the quasi-static test)")
     deadband_error_band_m: float = Field(
-        1.0e-4, ge=0, description="i_c ramps over +-this error instead of switching (no chatter at rest)")
+        1.0e-4, ge=0, le=0.01, description="i_c ramps over +-this error instead of switching (no chatter at rest)")
 
 
 class Safety(_Strict):
@@ -117,19 +157,48 @@ class Safety(_Strict):
     suit the 1 kHz emulated axis; commissioning sets them from the real machine's figures.
     """
 
-    stale_timeout_s: float = Field(0.005, gt=0, description="no new position sample for this long: sensor stale")
-    max_speed_m_per_s: float = Field(1.5, gt=0, description="fastest the rod can physically move; a bigger jump between samples is implausible")
-    jump_allowance_counts: int = Field(4, ge=0, description="sensor quanta allowed on top of max_speed * dt (noise)")
-    soft_limit_margin_m: float = Field(0.002, ge=0, description="measured position beyond a soft limit by more than this: fault")
-    following_error_m: float = Field(0.005, gt=0, description="|desired - measured| window while enabled")
-    following_error_time_s: float = Field(0.010, ge=0, description="how long the window may be exceeded before the fault")
-    pressure_min_Pa: float = Field(-0.5e6, description="a chamber pressure below this (gauge) is a transducer fault")
-    pressure_max_Pa: float = Field(12.0e6, description="above this: transducer fault or overload (relief is 9 MPa)")
+    # Ranges: every bound here guards the machine, so none may be so loose that its check can
+    # never fire. Times: a rod at the planning speed covers 0.4 m in a second, more than the whole
+    # stroke, so a time-out or filter time over 1 s guards nothing (saturation: 10 s, a long
+    # move against a load). Checks against the axis's own stroke, limits and the sample period are
+    # in AxisConfig and DaemonConfig below.
+    stale_timeout_s: float = Field(0.005, gt=0, le=1.0, description="no new position sample for this long: sensor stale")
+    max_speed_m_per_s: float = Field(
+        1.5, gt=0, le=10.0,
+        description="fastest the rod can physically move; a bigger jump between samples is implausible "
+                    "(10 m/s: no valve-driven cylinder moves that fast)")
+    jump_allowance_counts: int = Field(4, ge=0, le=1000, description="sensor quanta allowed on top of max_speed * dt (noise)")
+    soft_limit_margin_m: float = Field(
+        0.002, ge=0, le=0.1, description="measured position beyond a soft limit by more than this: fault "
+                                         "(the fault threshold must stay inside the stroke)")
+    following_error_m: float = Field(
+        0.005, gt=0, le=0.05, description="|desired - measured| window while enabled (5 cm off its path the "
+                                          "blade has already cut wrong)")
+    following_error_time_s: float = Field(0.010, ge=0, le=1.0, description="how long the window may be exceeded before the fault")
+    # Gauge pressures: physically never below -0.1 MPa (vacuum); the floor sits below it so that
+    # a reading there is a transducer fault, and -1 MPa is as low as that floor can mean
+    # anything. 70 MPa (700 bar) is the top of industrial hydraulics.
+    pressure_min_Pa: float = Field(-0.5e6, ge=-1.0e6, lt=70.0e6,
+                                   description="a chamber pressure below this (gauge) is a transducer fault")
+    pressure_max_Pa: float = Field(12.0e6, gt=0, le=70.0e6,
+                                   description="above this: transducer fault or overload (relief is 9 MPa)")
     pressure_sum_min_Pa: float = Field(
-        4.0e6, ge=0, description="p_head + p_rod below this: supply lost (the sum sits near supply, 7 MPa; "
-                                 "moves at the planning limits took it no lower than 5.4 MPa)")
-    pressure_fault_time_s: float = Field(0.020, ge=0, description="how long a pressure may be out of range before the fault")
-    valve_saturation_time_s: float = Field(0.25, gt=0, description="current at its limit for this long while enabled: fault")
+        4.0e6, ge=0, le=140.0e6,
+        description="p_head + p_rod below this: supply lost (the sum sits near supply, 7 MPa; "
+                    "moves at the planning limits took it no lower than 5.4 MPa)")
+    pressure_fault_time_s: float = Field(0.020, ge=0, le=1.0, description="how long a pressure may be out of range before the fault")
+    valve_saturation_time_s: float = Field(0.25, gt=0, le=10.0, description="current at its limit for this long while enabled: fault")
+
+    @model_validator(mode="after")
+    def _pressure_order(self) -> Safety:
+        errors = []
+        if not self.pressure_min_Pa < self.pressure_max_Pa:
+            errors.append(("pressure_min_Pa", f"must be below pressure_max_Pa ({self.pressure_max_Pa:g} Pa)"))
+        if not self.pressure_sum_min_Pa < 2 * self.pressure_max_Pa:
+            errors.append(("pressure_sum_min_Pa", "must be below twice pressure_max_Pa (both chambers at their "
+                                                  "maximum), or supply-lost fires on every sample"))
+        _cross(errors)
+        return self
 
 
 class AxisConfig(_Strict):
@@ -144,33 +213,67 @@ class AxisConfig(_Strict):
     safety: Safety = Safety()
 
     @model_validator(mode="after")
-    def _limits_in_stroke(self) -> AxisConfig:
-        if self.limits.soft_min_m < 0 or self.limits.soft_max_m > self.mechanics.stroke_m:
-            raise ValueError("soft limits must lie inside [0, mechanics.stroke_m]")
+    def _consistent(self) -> AxisConfig:
+        lim, s, stroke = self.limits, self.safety, self.mechanics.stroke_m
+        errors = []
+        if lim.soft_max_m > stroke:
+            errors.append(("limits.soft_max_m", f"{lim.soft_max_m:g} m is outside the stroke "
+                                                f"[0, mechanics.stroke_m = {stroke:g} m]"))
+        # The soft-limit fault fires at soft limit +- margin; past an end stop the rod never gets there.
+        if lim.soft_min_m - s.soft_limit_margin_m < 0 or lim.soft_max_m + s.soft_limit_margin_m > stroke:
+            errors.append(("safety.soft_limit_margin_m",
+                           f"{s.soft_limit_margin_m:g} m puts the soft-limit fault outside the stroke (soft limits "
+                           f"{lim.soft_min_m:g}..{lim.soft_max_m:g} m, stroke {stroke:g} m): the rod would reach "
+                           "its end stop first and the check could never fire"))
+        travel = lim.soft_max_m - lim.soft_min_m
+        if s.following_error_m >= travel:
+            errors.append(("safety.following_error_m", f"{s.following_error_m:g} m is not smaller than the travel "
+                                                       f"between the soft limits ({travel:g} m): it can never fire"))
+        if s.max_speed_m_per_s <= lim.velocity_m_per_s:
+            errors.append(("safety.max_speed_m_per_s",
+                           f"must exceed the planning limit limits.velocity_m_per_s ({lim.velocity_m_per_s:g} m/s), "
+                           "or a planned move reads as an implausible jump"))
+        if self.controller.threshold_current_mA >= 0.5 * self.valve.rated_current_mA:
+            errors.append(("controller.threshold_current_mA",
+                           f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): i_th is "
+                           "the valve's quasi-static threshold (paper: ~7 % of rated), more is a relay, not a correction"))
+        if self.design.design_move_m >= stroke:
+            errors.append(("design.design_move_m", f"must be shorter than the stroke ({stroke:g} m)"))
+        _cross(errors)
         return self
 
 
 class LoopConfig(_Strict):
     """The 1 kHz loop thread: real-time set-up, machine-level supervision, start and stop."""
 
-    busy_wait_s: float = Field(0.0, ge=0, description="spin this long before each deadline (costs that share of a core)")
+    busy_wait_s: float = Field(0.0, ge=0, le=0.01, description="spin this long before each deadline (costs that share of a core; "
+                                                           "below sample_period_s)")
     rt_priority: int = Field(80, ge=0, le=95, description="SCHED_FIFO priority of the loop thread; 0: do not ask")
     helper_priority: int = Field(
         1, ge=0, le=95, description="SCHED_FIFO priority of the daemon's other threads (they share the GIL "
                                     "with the loop: see daemon/loop/rt.py setup_helper_threads); 0: SCHED_OTHER")
-    cpus: list[int] | None = Field(None, description="CPU affinity of the loop thread (None: leave as is)")
+    cpus: list[int] | None = Field(None, min_length=1, description="CPU affinity of the loop thread (None: leave as is)")
     lock_memory: bool = True
     gc_freeze: bool = True
+    # More than one sample period is no interval for the loop's deadline (the loop would miss it).
     gil_switch_interval_s: float = Field(
-        1.0e-4, gt=0, description="sys.setswitchinterval: how long another thread may hold the GIL when the loop wants it")
-    overrun_streak_limit: int = Field(5, ge=1, description="this many ticks in a row that overran: fault")
-    startup_timeout_s: float = Field(5.0, gt=0, description="good samples from every axis within this, or start-up fails")
-    stop_timeout_s: float = Field(5.0, gt=0, description="longest controlled stop on SIGTERM before the valves go safe anyway")
+        1.0e-4, ge=1e-6, le=0.01,
+        description="sys.setswitchinterval: how long another thread may hold the GIL when the loop wants it")
+    # 1000 ticks (1 s at 1 kHz) of overruns in a row is a loop that does not run: beyond it the
+    # streak check is off in all but name.
+    overrun_streak_limit: int = Field(5, ge=1, le=1000, description="this many ticks in a row that overran: fault")
+    # Start-up waits for a bus to come up (CAN devices boot in seconds); a stop is bounded by
+    # systemd's TimeoutStopSec. Ten minutes is past any of them.
+    startup_timeout_s: float = Field(5.0, gt=0, le=600.0, description="good samples from every axis within this, or start-up fails")
+    stop_timeout_s: float = Field(5.0, gt=0, le=600.0, description="longest controlled stop on SIGTERM before the valves go safe anyway")
     target_apply_margin_s: float = Field(
-        0.001, gt=0, description="a move planned off the tick starts this far ahead (late by up to 10 ms is still taken)")
+        0.001, gt=0, le=0.1,
+        description="a move planned off the tick starts this far ahead (late by up to 10 ms is still taken)")
     auto_enable: bool = Field(False, description="enable every axis as soon as it has good samples (demo, HIL)")
-    summary_interval_s: float = Field(5.0, gt=0, description="period of the timing summary in the log")
-    telemetry_rows: int = Field(16384, ge=64, description="ring of per-tick rows the publishers read")
+    summary_interval_s: float = Field(5.0, gt=0, le=3600.0, description="period of the timing summary in the log")
+    # The ring is allocated at start-up and locked in RAM (mlockall): its size is also checked
+    # against _TELEMETRY_RING_MAX_BYTES for the configured axes (DaemonConfig).
+    telemetry_rows: int = Field(16384, ge=64, le=1 << 20, description="ring of per-tick rows the publishers read")
     control_socket: str | None = Field(
         None, description="local control socket path (default: $RUNTIME_DIRECTORY/control.sock, else /tmp/hydrotrack-<machine>.sock)")
 
@@ -181,6 +284,9 @@ class LoggingConfig(_Strict):
 
 
 class Hal(_Strict):
+    """The backend's own options are checked by the backend (``HalBackend.validate_options``):
+    ``validate_hal`` below, run by ``check-config`` and ``run`` before anything opens."""
+
     backend: str = "embedded"
     options: dict[str, Any] = Field(default_factory=dict)
 
@@ -268,9 +374,22 @@ class Experiments(_Strict):
     near_limit: NearLimitExperiment = NearLimitExperiment()
 
 
+#: Largest telemetry ring: it is allocated at start-up and locked in RAM with the rest of the
+#: process (mlockall), so it counts against the unit's LimitMEMLOCK; 64 MiB is 10 minutes of two
+#: axes at 1 kHz, far more than any reader lags.
+_TELEMETRY_RING_MAX_BYTES = 64 << 20
+
+#: A machine name is one Zenoh key chunk, a file-name part (control socket, lock) and a log field:
+#: letters, digits, '_', '-', '.', starting with a letter or digit; no wildcard ('*', '$'),
+#: selector ('?', '#') or separator ('/') character can pass.
+_MACHINE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+
+
 class DaemonConfig(_Strict):
-    machine: str = "line1"
-    sample_period_s: float = Field(0.001, gt=0, le=0.01)
+    machine: str = Field("line1", description="one Zenoh key chunk: hydrotrack/<machine>/...; no wildcards or '/'")
+    # 0.1 ms: the Python tick takes a few hundred microseconds; 10 ms: the paper's axis needs 1 kHz
+    # (section II) and the hydraulic resonance (~100 Hz) is not controllable sampled slower.
+    sample_period_s: float = Field(0.001, ge=1.0e-4, le=0.01)
     hal: Hal = Hal()
     loop: LoopConfig = LoopConfig()
     logging: LoggingConfig = LoggingConfig()
@@ -278,6 +397,14 @@ class DaemonConfig(_Strict):
     experiments: Experiments = Experiments()
     zenoh: ZenohConfig = ZenohConfig()
     targets: TargetPolicy = TargetPolicy()
+
+    @field_validator("machine")
+    @classmethod
+    def _machine_name(cls, v: str) -> str:
+        if not re.fullmatch(_MACHINE_PATTERN, v):
+            raise ValueError(f"{v!r} is not a machine name: 1 to 64 letters, digits, '_', '-' or '.', starting with "
+                             "a letter or digit (it is one Zenoh key chunk, so no '*', '$', '?', '#', '/' or spaces)")
+        return v
 
     @model_validator(mode="before")
     @classmethod
@@ -297,12 +424,48 @@ class DaemonConfig(_Strict):
     @model_validator(mode="after")
     def _axes(self) -> DaemonConfig:
         if not self.axes:
-            raise ValueError("at least one axis must be configured")
+            _cross([("axes", "at least one axis must be configured")])
+        errors = []
         for name in self.axes:
             if not name.isidentifier():
-                raise ValueError(f"axis name {name!r} must be a plain identifier")
-        if self.experiments.compare.axis not in self.axes:
-            raise ValueError(f"experiments.compare.axis {self.experiments.compare.axis!r} is not a configured axis")
+                errors.append((f"axes.{name}", f"axis name {name!r} must be a plain identifier"))
+        for exp_name in type(self.experiments).model_fields:
+            axis = getattr(self.experiments, exp_name).axis
+            if axis not in self.axes:
+                errors.append((f"experiments.{exp_name}.axis", f"{axis!r} is not a configured axis "
+                                                               f"({', '.join(self.axes)})"))
+        dt = self.sample_period_s
+        if self.loop.busy_wait_s >= dt:
+            errors.append(("loop.busy_wait_s", f"must be shorter than sample_period_s ({dt:g} s)"))
+        row_bytes = 8 * (2 + 11 * len(self.axes))  # HEAD_FIELDS + AXIS_FIELDS per axis (daemon/runtime/telemetry.py)
+        if self.loop.telemetry_rows * row_bytes > _TELEMETRY_RING_MAX_BYTES:
+            errors.append(("loop.telemetry_rows",
+                           f"{self.loop.telemetry_rows} rows of {row_bytes} bytes ({len(self.axes)} axes) need "
+                           f"{self.loop.telemetry_rows * row_bytes / 2**20:.0f} MiB of locked memory, more than "
+                           f"{_TELEMETRY_RING_MAX_BYTES >> 20} MiB (at most "
+                           f"{_TELEMETRY_RING_MAX_BYTES // row_bytes} rows)"))
+        margin = self.targets.soft_limit_margin_m
+        for name, ax in self.axes.items():
+            base = f"axes.{name}"
+            lim, sf = ax.limits, ax.safety
+            if 2 * margin >= lim.soft_max_m - lim.soft_min_m:
+                errors.append(("targets.soft_limit_margin_m",
+                               f"{margin:g} m on both sides leaves no range for targets on axis {name} (soft limits "
+                               f"{lim.soft_min_m:g}..{lim.soft_max_m:g} m)"))
+            # In real time a sample may come one period late without being stale.
+            if sf.stale_timeout_s < 2 * dt:
+                errors.append((f"{base}.safety.stale_timeout_s",
+                               f"must be at least two sample periods ({2 * dt:g} s), or every late sample is stale"))
+            if sf.valve_saturation_time_s < dt:
+                errors.append((f"{base}.safety.valve_saturation_time_s",
+                               f"must be at least one sample period ({dt:g} s)"))
+            if ax.observer.max_gap_s < dt:
+                errors.append((f"{base}.observer.max_gap_s", f"must be at least one sample period ({dt:g} s)"))
+            if self.targets.in_position_tolerance_m >= sf.following_error_m:
+                errors.append(("targets.in_position_tolerance_m",
+                               f"must be below axes.{name}.safety.following_error_m ({sf.following_error_m:g} m): "
+                               "an axis outside the following-error window is not in position"))
+        _cross(errors)
         return self
 
 
@@ -327,12 +490,49 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     return ".".join(str(p) for p in loc) or "(top level)"
 
 
+def _errors(exc: ValidationError) -> list[tuple[str, str]]:
+    """pydantic's errors as (dotted path, reason); a cross-field error (``_cross``) carries the
+    path of the field it blames, relative to the model that raised it."""
+    out = []
+    for e in exc.errors():
+        loc, msg = tuple(e["loc"]), str(e["msg"]).removeprefix("Value error, ")
+        if msg.startswith(_CROSS_TAG):
+            for line in msg.split("\n"):
+                rel, _, reason = line.removeprefix(_CROSS_TAG).partition(": ")
+                out.append((_format_loc(loc + tuple(rel.split("."))), reason))
+        else:
+            out.append((_format_loc(loc), msg))
+    return out
+
+
 def parse_config(data: Mapping[str, Any], source: str = "<dict>") -> DaemonConfig:
     try:
         return DaemonConfig.model_validate(data)
     except ValidationError as exc:
-        errors = [(_format_loc(e["loc"]), e["msg"]) for e in exc.errors()]
-        raise ConfigError(source, errors) from None
+        raise ConfigError(source, _errors(exc)) from None
+
+
+def validate_hal(cfg: DaemonConfig) -> list[tuple[str, str]]:
+    """The HAL backend's own checks of ``hal.options`` (node ids, unknown options, bus load,
+    scaling, ...), without opening anything: the same code the backend runs when it is created
+    (``HalBackend.validate_options``), so ``check-config`` and ``run`` refuse the same things."""
+    import hal
+
+    try:
+        cls = hal.backend_class(cfg.hal.backend)
+    except hal.HalConfigError as err:
+        return [("hal.backend", str(err))]
+    except ImportError as err:  # the backend's module exists but one of its own imports is missing
+        return [("hal.backend", f"backend {cfg.hal.backend!r} cannot be loaded: {err}")]
+    return cls.validate_options(tuple(cfg.axes), cfg.hal.options, cfg.sample_period_s)
+
+
+def check_config(cfg: DaemonConfig, source: str) -> DaemonConfig:
+    """Raise ``ConfigError`` with the HAL's errors, if any (after ``load_config``)."""
+    errors = validate_hal(cfg)
+    if errors:
+        raise ConfigError(source, errors)
+    return cfg
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...], source: str) -> dict[str, Any]:

@@ -5,7 +5,7 @@ Imports nothing from ``daemon`` or ``plant_emulator`` (dependency direction daem
 
 from hal.backend import HalBackend
 from hal.calibration import AxisCalibration
-from hal.errors import HalConfigError, HalError, HalLinkError, HalOpenError, HalStateError
+from hal.errors import HalConfigError, HalError, HalLinkError, HalOpenError, HalOptionsError, HalStateError
 from hal.registry import available, backend_class, create, register
 from hal.sample import SensorSample, ValveCommand
 
@@ -16,6 +16,7 @@ __all__ = [
     "HalError",
     "HalLinkError",
     "HalOpenError",
+    "HalOptionsError",
     "HalStateError",
     "SensorSample",
     "ValveCommand",

@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 from hal.calibration import AxisCalibration
-from hal.errors import HalOpenError, HalStateError
+from hal.errors import HalConfigError, HalOpenError, HalOptionsError, HalStateError
 from hal.sample import SensorSample, ValveCommand
 
 
@@ -39,6 +39,28 @@ class HalBackend(ABC):
         self.sample_period_s = float(sample_period_s)
         self.is_open = False
         self._closed = False
+
+    # -- options ---------------------------------------------------------------------------------
+    @classmethod
+    def parse_options(cls, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> Any:
+        """Validate ``options`` for these axes and period without any I/O, and return them resolved
+        (whatever the backend keeps). Raises ``HalOptionsError`` naming each bad option. A backend's
+        constructor calls this, and ``validate_options`` (``hydrotrack check-config``) calls it too:
+        one code path, so a config that checks OK never fails at start-up for a reason this names.
+        The base accepts anything (a backend without options)."""
+        return dict(options)
+
+    @classmethod
+    def validate_options(cls, axes: Sequence[str], options: Mapping[str, Any],
+                         sample_period_s: float) -> list[tuple[str, str]]:
+        """Every problem ``parse_options`` finds, as (field path, reason); empty when the options are good."""
+        try:
+            cls.parse_options(axes, options, sample_period_s)
+        except HalOptionsError as err:
+            return list(err.errors)
+        except HalConfigError as err:
+            return [("hal.options", str(err))]
+        return []
 
     # -- lifecycle -------------------------------------------------------------------------------
     @abstractmethod

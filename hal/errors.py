@@ -13,6 +13,15 @@ class HalConfigError(HalError):
     """The backend's options are wrong (unknown backend, bad field, inconsistent axes)."""
 
 
+class HalOptionsError(HalConfigError):
+    """Bad ``hal.options``: ``errors`` lists (field path, reason), the path spelled as in the daemon's
+    config (``hal.options.axes.x.valve.node_id``), so ``check-config`` and start-up print the same."""
+
+    def __init__(self, errors: list[tuple[str, str]], prefix: str = "") -> None:
+        self.errors = list(errors)
+        super().__init__(prefix + "; ".join(f"{path}: {reason}" for path, reason in self.errors))
+
+
 class HalOpenError(HalError):
     """The backend could not reach or initialise its devices."""
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from importlib import import_module
 from importlib.metadata import entry_points
+from pkgutil import iter_modules
 from typing import Any
 
 from hal.backend import HalBackend
@@ -49,8 +50,13 @@ def _from_builtins(name: str) -> type[HalBackend] | None:
 
 
 def available() -> list[str]:
+    """Every backend name there is: registered, declared by an entry point, or built in
+    (``hal/backends/<name>.py``, listed without importing it)."""
     names = set(_BACKENDS)
     names.update(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    import hal.backends
+
+    names.update(m.name for m in iter_modules(hal.backends.__path__) if not m.name.startswith("_"))
     return sorted(names)
 
 

@@ -13,16 +13,73 @@ measurement at the new simulated instant. Options:
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 import hal
 from hal.calibration import AxisCalibration
-from hal.errors import HalConfigError
+from hal.errors import HalConfigError, HalOptionsError
+from hal.options import option_errors
 from hal.sample import SensorSample, ValveCommand
 from plant_emulator.model import AxisPlant
-from plant_emulator.params import PlantConfigError, load_plant_params
+from plant_emulator.params import PlantConfigError, PlantParams, load_plant_params
 
-_OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"})
+_PREFIX = "hal.options"
+
+
+class EmbeddedOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    plant_config: str | None = Field(None, min_length=1)
+    plant_set: list[str] | str = Field(default_factory=list)
+    seed: int | None = Field(None, ge=0)
+    initial_position_m: float | dict[str, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ResolvedEmbeddedOptions:
+    options: EmbeddedOptions
+    params: PlantParams
+    plant_set: tuple[str, ...]
+    seed: int
+    initial_positions_m: tuple[float | None, ...]
+
+
+def parse_embedded_options(axes: Sequence[str], options: Mapping[str, Any]) -> ResolvedEmbeddedOptions:
+    """Validate the options and load the plant (a file read, nothing opened): ``HalOptionsError``."""
+    def bad(errors: list[tuple[str, str]]) -> HalOptionsError:
+        return HalOptionsError(errors, "embedded backend: ")
+
+    try:
+        o = EmbeddedOptions.model_validate(dict(options))
+    except ValidationError as exc:
+        raise bad(option_errors(exc, EmbeddedOptions)) from None
+    plant_set = (o.plant_set,) if isinstance(o.plant_set, str) else tuple(o.plant_set)
+    try:
+        params = load_plant_params(o.plant_config, ())
+    except PlantConfigError as err:
+        raise bad([(f"{_PREFIX}.plant_config", str(err))]) from None
+    if plant_set:
+        try:
+            params = load_plant_params(o.plant_config, plant_set)
+        except PlantConfigError as err:
+            raise bad([(f"{_PREFIX}.plant_set", str(err))]) from None
+    ip = o.initial_position_m
+    if isinstance(ip, dict):
+        unknown = sorted(set(ip) - set(axes))
+        if unknown:
+            raise bad([(f"{_PREFIX}.initial_position_m", f"unknown axis(es) {unknown}; configured: {list(axes)}")])
+    positions = tuple(ip.get(ax) if isinstance(ip, dict) else ip for ax in axes)
+    stroke = params.cylinder.stroke_m
+    errors = [(f"{_PREFIX}.initial_position_m" + (f".{ax}" if isinstance(ip, dict) else ""),
+               f"initial_position_m {x} outside the stroke [0, {stroke}] of the plant")
+              for ax, x in zip(axes, positions) if x is not None and not 0.0 <= x <= stroke]
+    if errors:
+        raise bad(list(dict.fromkeys(errors)))
+    seed = params.seed if o.seed is None else o.seed
+    return ResolvedEmbeddedOptions(o, params, plant_set, seed, positions)
 
 
 class EmbeddedBackend(hal.HalBackend):
@@ -31,40 +88,26 @@ class EmbeddedBackend(hal.HalBackend):
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
-        unknown = set(self.options) - _OPTIONS
-        if unknown:
-            raise HalConfigError(
-                f"embedded backend: unknown option(s) {sorted(unknown)}; known: {sorted(_OPTIONS)}")
-        plant_set = self.options.get("plant_set") or ()
-        if isinstance(plant_set, str):
-            plant_set = [plant_set]
-        self._plant_set = tuple(plant_set)
+        self._resolved = self.parse_options(self.axes, self.options, self.sample_period_s)
+        self._plant_set = self._resolved.plant_set
         self.plants: tuple[AxisPlant, ...] = ()
         self._samples: tuple[SensorSample, ...] = ()
         self._currents: list[float] = [0.0] * len(self.axes)
         self._safe = False
 
-    def _initial_position(self, axis: str) -> float | None:
-        ip = self.options.get("initial_position_m")
-        if ip is None:
-            return None
-        if isinstance(ip, Mapping):
-            v = ip.get(axis)
-            return None if v is None else float(v)
-        return float(ip)
+    @classmethod
+    def parse_options(cls, axes: Sequence[str], options: Mapping[str, Any],
+                      sample_period_s: float) -> ResolvedEmbeddedOptions:
+        return parse_embedded_options(axes, options)
 
     def open(self) -> None:
         if not self._should_open():
             return
-        try:
-            params = load_plant_params(self.options.get("plant_config"), self._plant_set)
-        except PlantConfigError as err:
-            raise HalConfigError(str(err)) from None
-        base_seed = int(self.options.get("seed", params.seed))
+        r = self._resolved
         try:
             self.plants = tuple(
-                AxisPlant(params, seed=base_seed + i, initial_position_m=self._initial_position(ax))
-                for i, ax in enumerate(self.axes)
+                AxisPlant(r.params, seed=r.seed + i, initial_position_m=r.initial_positions_m[i])
+                for i in range(len(self.axes))
             )
         except ValueError as err:
             raise HalConfigError(f"embedded backend: {err}") from None
@@ -138,8 +181,7 @@ class EmbeddedBackend(hal.HalBackend):
             raise HalConfigError(f"embedded backend: unknown axis {axis!r}") from None
         if self.plants:
             return self.plants[k].calibration
-        params = load_plant_params(self.options.get("plant_config"), self._plant_set)
-        s = params.sensors
+        s = self._resolved.params.sensors
         return AxisCalibration(position_resolution_m=s.position_resolution_m,
                                pressure_full_scale_Pa=s.pressure_full_scale_Pa,
                                pressure_span_counts=s.pressure_span_counts)

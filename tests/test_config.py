@@ -22,7 +22,7 @@ def test_axis_defaults_merge_under_each_axis():
 @pytest.mark.parametrize("data, path, reason", [
     ({"axes": {"x": {"mechanics": {"mass_kg": -1}}}}, "axes.x.mechanics.mass_kg", "greater than 0"),
     ({"axes": {"x": {"limits": {"sof_min_m": 0.0}}}}, "axes.x.limits.sof_min_m", "Extra inputs"),
-    ({"axes": {"x": {"limits": {"soft_min_m": 0.2, "soft_max_m": 0.1}}}}, "axes.x.limits", "soft_min_m must be below"),
+    ({"axes": {"x": {"limits": {"soft_min_m": 0.2, "soft_max_m": 0.1}}}}, "axes.x.limits.soft_min_m", "soft_min_m must be below"),
     ({"sample_period_s": "fast"}, "sample_period_s", "valid number"),
     ({"axes": {"x": {"controller": {"kind": "pid"}}}}, "axes.x.controller.kind", "'pd' or 'afc'"),
 ])
@@ -37,7 +37,7 @@ def test_check_config_cli_prints_every_error(tmp_path, capsys):
     bad.write_text('sample_period_s = -1\n[axes.x.mechanics]\nmass_kg = 0\n[axes.x.valve]\nrated_current_mA = "a"\n')
     assert main(["check-config", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert "sample_period_s: Input should be greater than 0" in err
+    assert "sample_period_s: Input should be greater than or equal to 0.0001" in err
     assert "axes.x.mechanics.mass_kg" in err and "axes.x.valve.rated_current_mA" in err
     assert main(["check-config", str(default_config_path())]) == 0
     syntax = tmp_path / "syntax.toml"

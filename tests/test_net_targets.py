@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from daemon.config import parse_config
+from daemon.config import ConfigError, parse_config
 from daemon.net import targets as T
 from daemon.runtime.api import TargetResult
 
@@ -207,7 +207,13 @@ def test_counters_add_up():
 
 
 def test_margin_that_leaves_no_range_is_a_config_error():
-    cfg = parse_config({"targets": {"soft_limit_margin_m": 0.2}})
+    with pytest.raises(ConfigError) as exc:
+        parse_config({"targets": {"soft_limit_margin_m": 0.06},
+                      "axes": {"x": {"limits": {"soft_min_m": 0.1, "soft_max_m": 0.2}}, "y": {}}})
+    assert [p for p, r in exc.value.errors if "leaves no range" in r] == ["targets.soft_limit_margin_m"]
+    # The validator keeps its own guard for a config built past validation.
+    cfg = parse_config({})
+    cfg = cfg.model_copy(update={"targets": cfg.targets.model_copy(update={"soft_limit_margin_m": 0.2})})
     with pytest.raises(ValueError, match="leave no range"):
         T.TargetValidator.from_config(cfg)
 

@@ -80,7 +80,7 @@ def test_safe_holds_zero_current_until_next_write():
 
 
 def test_options_validated():
-    with pytest.raises(HalConfigError, match="unknown option"):
+    with pytest.raises(HalConfigError, match="hal.options.sede: unknown option"):
         _backend(sede=3)
     with pytest.raises(HalConfigError, match="friction.colomb_N"):
         _backend(plant_set=["friction.colomb_N=3"]).open()

@@ -6,7 +6,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+#: A Zenoh session id as zenoh 1.x accepts it in its config (``id``): 1 to 16 bytes of lowercase
+#: hex, no leading zero.
+ZENOH_ID_PATTERN = r"^[1-9a-f][0-9a-f]{0,31}$"
 
 
 class ZenohConfig(_Strict):
@@ -21,24 +26,34 @@ class ZenohConfig(_Strict):
     client_config_file: str | None = Field(
         None, description="the Zenoh JSON5 config the CLI connects with (credentials of an ACL deployment); "
                           "its connect endpoints, if any, win over the daemon's listen endpoints")
+    daemon_id: str | None = Field(
+        None, pattern=ZENOH_ID_PATTERN,
+        description="pin the daemon's Zenoh id (lowercase hex): the daemon opens its session with it and the CLI "
+                    "accepts replies only from it (without it the CLI refuses when two sessions answer; "
+                    "README, Zenoh interface: what this does and does not protect against)")
     telemetry_batch_s: float = Field(0.005, gt=0, le=0.1, description="binary telemetry: one batch per axis this often")
     telemetry_json_rate_hz: float = Field(50.0, gt=0, le=500, description="decimated JSON telemetry for HMIs")
     status_rate_hz: float = Field(10.0, gt=0, le=100)
-    event_queue_size: int = Field(1024, ge=16, description="events waiting to be published; beyond it they are dropped and counted")
+    event_queue_size: int = Field(1024, ge=16, le=1 << 20,
+                                  description="events waiting to be published; beyond it they are dropped and counted")
+    # 1e5/s is past what a Python worker turns over; a bigger budget is no budget (flood protection off).
     ingress_budget_per_s: int = Field(
-        200, ge=10, description="most messages per second one ingress worker (targets put, targets query, "
+        200, ge=10, le=100_000, description="most messages per second one ingress worker (targets put, targets query, "
                                    "commands) turns over to Python; a flood beyond it is dropped inside Zenoh's ring channel")
 
 
 class TargetPolicy(_Strict):
     """What a target must satisfy to be accepted (the rest is rejected with a reason)."""
 
-    soft_limit_margin_m: float = Field(0.001, ge=0)
-    max_rate_hz: float = Field(50.0, gt=0)
-    rate_burst: int = Field(2, ge=1, description="targets allowed back to back before max_rate_hz applies (token bucket depth)")
-    max_payload_bytes: int = Field(1024, gt=0)
-    max_id_length: int = Field(64, ge=1)
-    max_move_time_s: float = Field(30.0, gt=0, description="longest move_time_s a target may ask for")
-    duplicate_cache_size: int = Field(1024, ge=1, description="ids remembered to answer a duplicate with its earlier reply")
-    in_position_tolerance_m: float = Field(2.0e-4, gt=0)
-    in_position_settle_s: float = Field(0.02, ge=0)
+    # Checked against each axis's soft limits in DaemonConfig (a margin must leave a range).
+    soft_limit_margin_m: float = Field(0.001, ge=0, le=0.1, description="targets stay this far inside the soft limits")
+    # A target per tick (1 kHz) is the most the loop can take; past that the rate limit is off.
+    max_rate_hz: float = Field(50.0, gt=0, le=1000.0)
+    rate_burst: int = Field(2, ge=1, le=1000, description="targets allowed back to back before max_rate_hz applies (token bucket depth)")
+    max_payload_bytes: int = Field(1024, gt=0, le=65536, description="a target is ~100 bytes; 64 KiB is the control socket's line cap")
+    max_id_length: int = Field(64, ge=1, le=1024)
+    max_move_time_s: float = Field(30.0, gt=0, le=3600.0, description="longest move_time_s a target may ask for")
+    duplicate_cache_size: int = Field(1024, ge=1, le=1_000_000, description="ids remembered to answer a duplicate with its earlier reply")
+    # Checked against each axis's following-error window in DaemonConfig.
+    in_position_tolerance_m: float = Field(2.0e-4, gt=0, le=0.01)
+    in_position_settle_s: float = Field(0.02, ge=0, le=10.0)

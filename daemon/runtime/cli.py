@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from daemon.config import ConfigError, load_config
+from daemon.config import ConfigError, check_config, default_config_path, load_config
 
 
 def _print_config_error(exc: ConfigError) -> int:
@@ -21,7 +21,8 @@ def _print_config_error(exc: ConfigError) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     try:
-        cfg = load_config(args.config, args.set)
+        # The HAL's option checks too, before anything opens: the same refusal as check-config.
+        cfg = check_config(load_config(args.config, args.set), str(args.config or default_config_path()))
     except ConfigError as exc:
         return _print_config_error(exc)
     from daemon.runtime.control_socket import ControlServer, default_socket_path

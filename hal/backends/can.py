@@ -73,14 +73,9 @@ class CanBackend(hal.HalBackend):
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
-        self.cfg: CanConfig = canopts.resolve(self.options, self.axes, self.sample_period_s)
+        self.cfg: CanConfig = self.parse_options(self.axes, self.options, self.sample_period_s)
         o = self.cfg.options
         self.lockstep = o.lockstep
-        if o.activate_timeout_ms * 1e-3 <= o.valve_status_every_sync * self.sample_period_s:
-            raise HalConfigError(
-                f"can backend: hal.options.activate_timeout_ms ({o.activate_timeout_ms} ms) must exceed the valve "
-                f"status period, valve_status_every_sync x period = "
-                f"{o.valve_status_every_sync * self.sample_period_s * 1e3:g} ms")
         n = len(self.axes)
         self.devices: tuple[DeviceSpec, ...] = self.cfg.devices
         self._valve = tuple(self.cfg.device(ax, "valve") for ax in self.axes)
@@ -146,6 +141,11 @@ class CanBackend(hal.HalBackend):
         self.startup_results: dict[str, dict[str, int | float]] = {}
         self.counters = {"frames": 0, "foreign": 0, "bad": 0, "error_frames": 0, "send_failures": 0,
                          "syncs": 0, "lockstep_timeouts": 0, "remote": 0}
+
+    @classmethod
+    def parse_options(cls, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> CanConfig:
+        """``hal/canopen/options.py``: fields, node ids, COB-IDs, scaling, bus load (``HalOptionsError``)."""
+        return canopts.resolve(options, tuple(axes), float(sample_period_s))
 
     # -- construction helpers ----------------------------------------------------------------------
     def _unit_Pa(self, axis: str) -> float:

@@ -31,12 +31,79 @@ from typing import Any, ClassVar
 import hal
 from hal import wire
 from hal.calibration import AxisCalibration
-from hal.errors import HalConfigError, HalLinkError, HalOpenError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hal.errors import HalConfigError, HalLinkError, HalOpenError, HalOptionsError
+from hal.options import option_errors
 from hal.sample import SensorSample, ValveCommand
 
 DEFAULT_PORT = 47100
-_OPTIONS = frozenset({"host", "port", "lockstep", "timeout_ms", "calibration"})
 _CAL_FIELDS = frozenset(f.name for f in dataclasses.fields(AxisCalibration))
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class CalibrationOptions(_Strict):
+    """``AxisCalibration``'s fields with the ranges a real transducer has."""
+
+    position_resolution_m: float = Field(25e-6, gt=0, le=1e-3, description="a position count (1 um .. 1 mm)")
+    position_offset_m: float = Field(0.0, ge=-10.0, le=10.0)
+    pressure_full_scale_Pa: float = Field(20.0e6, gt=0, le=100e6, description="transducer span (1000 bar at most)")
+    pressure_zero_counts: int = Field(0, ge=0)
+    pressure_span_counts: int = Field(4095, ge=1, le=2**31 - 1, description="ADC counts over the span")
+    position_min_counts: int = Field(-(2**31), ge=-(2**31))
+    position_max_counts: int = Field(2**31 - 1, le=2**31 - 1)
+
+    @model_validator(mode="after")
+    def _order(self) -> CalibrationOptions:
+        if self.pressure_zero_counts >= self.pressure_span_counts:
+            raise ValueError("pressure_zero_counts must be below pressure_span_counts")
+        if self.position_min_counts >= self.position_max_counts:
+            raise ValueError("position_min_counts must be below position_max_counts")
+        return self
+
+
+class EmulatorOptions(_Strict):
+    host: str = Field("127.0.0.1", min_length=1)
+    port: int = Field(DEFAULT_PORT, ge=1, le=65535)
+    lockstep: bool = False
+    # 10 s: a real-time link silent that long is long lost (the loop's own stale check is ms).
+    timeout_ms: float = Field(100.0, gt=0, le=10_000.0)
+    calibration: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ResolvedEmulatorOptions:
+    options: EmulatorOptions
+    calibrations: tuple[AxisCalibration, ...]
+
+
+def parse_emulator_options(axes: Sequence[str], options: Mapping[str, Any]) -> ResolvedEmulatorOptions:
+    """Validate the ``emulator`` backend's options (``HalOptionsError`` naming each bad one)."""
+    try:
+        o = EmulatorOptions.model_validate(dict(options))
+    except ValidationError as exc:
+        raise HalOptionsError(option_errors(exc, EmulatorOptions), "emulator backend: ") from None
+    spec = o.calibration
+    if spec is None:
+        return ResolvedEmulatorOptions(o, tuple(AxisCalibration() for _ in axes))
+    # Either one mapping for every axis or {axis: {field: value}}.
+    per_axis = bool(spec) and set(spec) <= set(axes) and all(isinstance(v, Mapping) for v in spec.values())
+    cals, errors = [], []
+    for ax in axes:
+        fields = spec.get(ax, {}) if per_axis else spec
+        loc = ("calibration", ax) if per_axis else ("calibration",)
+        try:
+            c = CalibrationOptions.model_validate(dict(fields))
+        except ValidationError as exc:
+            errors += option_errors(exc, CalibrationOptions, loc)
+            continue
+        cals.append(AxisCalibration(**c.model_dump()))
+    if errors:
+        raise HalOptionsError(list(dict.fromkeys(errors)), "emulator backend: ")
+    return ResolvedEmulatorOptions(o, tuple(cals))
 
 
 @dataclass(slots=True)
@@ -61,18 +128,14 @@ class EmulatorBackend(hal.HalBackend):
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
-        unknown = set(self.options) - _OPTIONS
-        if unknown:
-            raise HalConfigError(f"emulator backend: unknown option(s) {sorted(unknown)}; known: {sorted(_OPTIONS)}")
-        o = self.options
-        self.host = str(o.get("host", "127.0.0.1"))
-        self.port = int(o.get("port", DEFAULT_PORT))
+        resolved = self.parse_options(self.axes, self.options, self.sample_period_s)
+        o = resolved.options
+        self.host = o.host
+        self.port = o.port
         # Per instance: the same class talks to a real-time or a lockstep emulator.
-        self.lockstep = bool(o.get("lockstep", False))
-        self.timeout_s = float(o.get("timeout_ms", 100.0)) * 1e-3
-        if self.timeout_s <= 0:
-            raise HalConfigError("emulator backend: timeout_ms must be > 0")
-        self._cal = self._calibrations(o.get("calibration"))
+        self.lockstep = o.lockstep
+        self.timeout_s = o.timeout_ms * 1e-3
+        self._cal = resolved.calibrations
         n = len(self.axes)
         self._sock: socket.socket | None = None
         self._samples = tuple(SensorSample(axis=ax) for ax in self.axes)
@@ -94,23 +157,10 @@ class EmulatorBackend(hal.HalBackend):
         #: Raw ``hal.wire`` ST_* bits of each axis in the newest decoded frame (stuck, supply lost, ...).
         self.status_bits = [0] * n
 
-    def _calibrations(self, spec: Any) -> tuple[AxisCalibration, ...]:
-        if spec is None:
-            return tuple(AxisCalibration() for _ in self.axes)
-        if not isinstance(spec, Mapping):
-            raise HalConfigError("emulator backend: calibration must be a mapping")
-        per_axis = bool(spec) and set(spec) <= set(self.axes) and all(isinstance(v, Mapping) for v in spec.values())
-        cals = []
-        for ax in self.axes:
-            fields = spec.get(ax, {}) if per_axis else spec
-            bad = set(fields) - _CAL_FIELDS
-            if bad:
-                raise HalConfigError(f"emulator backend: calibration of {ax!r}: unknown field(s) {sorted(bad)}")
-            try:
-                cals.append(AxisCalibration(**fields))
-            except TypeError as err:
-                raise HalConfigError(f"emulator backend: calibration of {ax!r}: {err}") from None
-        return tuple(cals)
+    @classmethod
+    def parse_options(cls, axes: Sequence[str], options: Mapping[str, Any],
+                      sample_period_s: float) -> ResolvedEmulatorOptions:
+        return parse_emulator_options(axes, options)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(self) -> None:

@@ -5,7 +5,7 @@ Bus options are python-can's (``interface``, ``channel``, ``bitrate``; ``host``/
 ``valve`` (CiA 408), ``position`` (CiA 406), ``p_head`` and ``p_rod`` (CiA 404). An axis or device
 left out gets the default node ids of its axis index i (0-based): valve 1 + 4i, position 2 + 4i,
 p_head 3 + 4i, p_rod 4 + 4i; COB-IDs default to the pre-defined connection set (TPDO1 0x180 + id,
-RPDO1 0x200 + id). A bad option is a ``HalConfigError`` naming it, ``hal.options.<path>: reason``.
+RPDO1 0x200 + id). A bad option is a ``HalOptionsError`` naming it, ``hal.options.<path>: reason``.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from hal.canopen import pdo
 from hal.canopen import protocol as P
 from hal.canopen.busload import BusLoad, FrameLoad, bus_load
 from hal.canopen.cia408 import ValveState
-from hal.errors import HalConfigError
+from hal.errors import HalOptionsError
+from hal.options import option_errors
 
 PREFIX = "hal.options"
 
@@ -42,7 +43,11 @@ ROLE_TEXT = {"valve": "valve", "position": "position sensor", "p_head": "head pr
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _bad(path: str, reason: str) -> HalOptionsError:
+    return HalOptionsError([(path, reason)], "can backend: ")
 
 
 class IdentityOptions(_Strict):
@@ -177,16 +182,11 @@ class CanConfig:
         return ValveState.HOLD if self.options.inactive_state == "hold" else ValveState.DISABLED
 
 
-def _fmt_loc(loc: Sequence[Any]) -> str:
-    return ".".join([PREFIX, *(str(p) for p in loc)])
-
-
 def parse(options: Mapping[str, Any]) -> CanOptions:
     try:
         return CanOptions.model_validate(dict(options))
     except ValidationError as exc:
-        lines = [f"{_fmt_loc(e['loc'])}: {e['msg']}" for e in exc.errors()]
-        raise HalConfigError("can backend: " + "; ".join(lines)) from None
+        raise HalOptionsError(option_errors(exc, CanOptions), "can backend: ") from None
 
 
 def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) -> CanConfig:
@@ -194,9 +194,10 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
     o = parse(options)
     unknown = sorted(set(o.axes) - set(axes))
     if unknown:
-        raise HalConfigError(f"can backend: {PREFIX}.axes: unknown axis(es) {unknown}; configured: {list(axes)}")
+        raise _bad(f"{PREFIX}.axes", f"unknown axis(es) {unknown}; configured: {list(axes)}")
     if o.interface == "socketcand" and (o.host is None or o.port is None):
-        raise HalConfigError(f"can backend: {PREFIX}.host and {PREFIX}.port are needed by interface 'socketcand'")
+        raise HalOptionsError([(f"{PREFIX}.{k}", "needed by interface 'socketcand'")
+                               for k in ("host", "port") if getattr(o, k) is None], "can backend: ")
     devices: list[DeviceSpec] = []
     cals: list[AxisCalibration] = []
     pa_per_count: list[float] = []
@@ -206,8 +207,8 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
         ids = {r: getattr(a, r).node_id or (1 + ROLES.index(r) + 4 * i) for r in ROLES}
         for r in ROLES:
             if ids[r] > P.MAX_NODE_ID:
-                raise HalConfigError(f"can backend: {base}.{r}.node_id: default {ids[r]} exceeds "
-                                     f"{P.MAX_NODE_ID}; set the node ids of axis {ax!r}")
+                raise _bad(f"{base}.{r}.node_id", f"default {ids[r]} exceeds {P.MAX_NODE_ID}; "
+                                                   f"set the node ids of axis {ax!r}")
         v = a.valve
         devices.append(DeviceSpec(
             axis=ax, axis_index=i, role="valve", node_id=ids["valve"], profile=408,
@@ -218,8 +219,8 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
         pos = a.position
         tr = pos.transmission or o.sensor_transmission
         if o.lockstep and tr != "sync":
-            raise HalConfigError(f"can backend: {base}.position.transmission: lockstep needs 'sync' "
-                                 "(each SYNC advances the plant one period; an event timer has no meaning there)")
+            raise _bad(f"{base}.position.transmission", "lockstep needs 'sync' (each SYNC advances the plant "
+                                                         "one period; an event timer has no meaning there)")
         devices.append(DeviceSpec(
             axis=ax, axis_index=i, role="position", node_id=ids["position"], profile=406,
             tpdo_cob_id=pos.tpdo_cob_id or P.TPDO1_BASE + ids["position"],
@@ -232,14 +233,14 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
             p = getattr(a, r)
             tr = p.transmission or o.sensor_transmission
             if o.lockstep and tr != "sync":
-                raise HalConfigError(f"can backend: {base}.{r}.transmission: lockstep needs 'sync'")
+                raise _bad(f"{base}.{r}.transmission", "lockstep needs 'sync'")
             unit_Pa = PRESSURE_UNITS[p.unit][1]
             per_count = unit_Pa * 10.0 ** (-p.decimal_digits)
             if p.format == "int16" and 32767 * per_count < p.full_scale_Pa:
-                raise HalConfigError(
-                    f"can backend: {base}.{r}: an int16 process value in {per_count:g} Pa steps tops out at "
-                    f"{32767 * per_count / 1e6:g} MPa, below full_scale_Pa {p.full_scale_Pa / 1e6:g} MPa "
-                    "(fewer decimal_digits, a bigger unit, or format 'int32')")
+                raise _bad(f"{base}.{r}",
+                           f"an int16 process value in {per_count:g} Pa steps tops out at "
+                           f"{32767 * per_count / 1e6:g} MPa, below full_scale_Pa {p.full_scale_Pa / 1e6:g} MPa "
+                           "(fewer decimal_digits, a bigger unit, or format 'int32')")
             scalings.append((per_count, p.full_scale_Pa))
             devices.append(DeviceSpec(
                 axis=ax, axis_index=i, role=r, node_id=ids[r], profile=404,
@@ -248,26 +249,29 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
                 tpdo_event_timer_ms=0 if tr == "sync" else p.event_timer_ms,
                 identity=p.identity, label=f"{ax} {ROLE_TEXT[r]} (node {ids[r]})"))
         if scalings[0] != scalings[1]:
-            raise HalConfigError(f"can backend: {base}.p_head and {base}.p_rod: both transmitters of an axis "
-                                 "need the same unit, decimal_digits and full_scale_Pa (one calibration per axis)")
+            raise _bad(f"{base}.p_rod", f"{base}.p_head and {base}.p_rod: both transmitters of an axis "
+                                        "need the same unit, decimal_digits and full_scale_Pa (one calibration per axis)")
         per_count, full_scale = scalings[0]
         span = full_scale / per_count
         if abs(span - round(span)) > 1e-6 * span:
-            raise HalConfigError(f"can backend: {base}.p_head.full_scale_Pa: {full_scale} Pa is not a whole "
-                                 f"number of {per_count:g} Pa steps")
+            raise _bad(f"{base}.p_head.full_scale_Pa", f"{full_scale} Pa is not a whole number of {per_count:g} Pa steps")
         cals.append(AxisCalibration(position_resolution_m=pos.resolution_m, position_offset_m=pos.offset_m,
                                     pressure_full_scale_Pa=full_scale, pressure_span_counts=round(span)))
         pa_per_count.append(per_count)
     if o.lockstep and o.lockstep_timeout_ms >= o.valve_rpdo_timeout_ms:
-        raise HalConfigError(
-            f"can backend: {PREFIX}.lockstep_timeout_ms ({o.lockstep_timeout_ms:g}) must be below "
-            f"{PREFIX}.valve_rpdo_timeout_ms ({o.valve_rpdo_timeout_ms}): waiting that long in lockstep for a "
-            "silent device would trip the valves' own RPDO time-out first")
+        raise _bad(f"{PREFIX}.lockstep_timeout_ms",
+                   f"{PREFIX}.lockstep_timeout_ms ({o.lockstep_timeout_ms:g}) must be below "
+                   f"{PREFIX}.valve_rpdo_timeout_ms ({o.valve_rpdo_timeout_ms}): waiting that long in lockstep for a "
+                   "silent device would trip the valves' own RPDO time-out first")
+    if o.activate_timeout_ms * 1e-3 <= o.valve_status_every_sync * period_s:
+        raise _bad(f"{PREFIX}.activate_timeout_ms",
+                   f"({o.activate_timeout_ms:g} ms) must exceed the valve status period, valve_status_every_sync x "
+                   f"period = {o.valve_status_every_sync * period_s * 1e3:g} ms")
     _check_ids(o, devices)
     load = configured_load(o, devices, period_s)
     if load.worst_fraction > 1.0:
-        raise HalConfigError(
-            f"can backend: {PREFIX}.bitrate: this configuration needs {load.worst_bits_per_s / 1e3:.0f} kbit/s "
+        raise _bad(
+            f"{PREFIX}.bitrate", f"this configuration needs {load.worst_bits_per_s / 1e3:.0f} kbit/s "
             f"with worst-case bit stuffing at a {period_s * 1e3:g} ms cycle, more than the "
             f"{o.bitrate / 1e3:.0f} kbit/s bus ({100 * load.worst_fraction:.0f} %): fewer devices per bus, "
             "smaller PDOs, or a slower cycle")
@@ -279,7 +283,7 @@ def _check_ids(o: CanOptions, devices: Sequence[DeviceSpec]) -> None:
     for d in devices:
         where = f"{PREFIX}.axes.{d.axis}.{d.role}.node_id"
         if d.node_id in nodes:
-            raise HalConfigError(f"can backend: {where}: node id {d.node_id} already used by {nodes[d.node_id]}")
+            raise _bad(where, f"node id {d.node_id} already used by {nodes[d.node_id]}")
         nodes[d.node_id] = where
     cobs: dict[int, str] = {P.NMT_COB_ID: "NMT", P.SYNC_COB_ID: "SYNC"}
     for nid, where in nodes.items():
@@ -291,8 +295,7 @@ def _check_ids(o: CanOptions, devices: Sequence[DeviceSpec]) -> None:
             if cob is None:
                 continue
             if cob in cobs:
-                raise HalConfigError(f"can backend: {PREFIX}.axes.{d.axis}.{d.role}.{name}: COB-ID 0x{cob:03X} "
-                                     f"collides with the {cobs[cob]}")
+                raise _bad(f"{PREFIX}.axes.{d.axis}.{d.role}.{name}", f"COB-ID 0x{cob:03X} collides with the {cobs[cob]}")
             cobs[cob] = f"{name} of {d.label}"
 
 
