@@ -2,7 +2,9 @@
 daemon over Zenoh (client mode, to the daemon's listen endpoints from the config).
 
 Exit codes: 0 done; 1 the daemon refused (target rejected or aborted, command not ok, a gap in a
-recording); 2 a config error; 3 no daemon answered or Zenoh could not connect.
+recording); 2 a config error; 3 no daemon answered or Zenoh could not connect; 4 the answer did
+not come from the daemon alone (another Zenoh session answered on its keys: see
+``daemon/net/client.py`` for what is checked, and ``--daemon-id``).
 
 ``--connect ENDPOINT`` overrides where to connect; ``--zenoh-config FILE`` (or the config's
 ``zenoh.client_config_file``) is the client's Zenoh JSON5, e.g. the credentials of an ACL
@@ -22,6 +24,7 @@ from pathlib import Path
 
 NO_DAEMON = 3
 REFUSED = 1
+NOT_THE_DAEMON = 4
 
 
 def _add_common(p: argparse.ArgumentParser, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -31,6 +34,9 @@ def _add_common(p: argparse.ArgumentParser, add_config: Callable[[argparse.Argum
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="client Zenoh JSON5 config (credentials); default: zenoh.client_config_file")
     p.add_argument("--timeout-s", type=float, default=3.0, help="how long to wait for a reply (default 3)")
+    p.add_argument("--daemon-id", default=None, metavar="ZID",
+                   help="the daemon's Zenoh id (lowercase hex, in its status as zenoh_id): take replies only from "
+                        "it (default: zenoh.daemon_id; unset, two answering sessions are refused)")
 
 
 def add_net_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -85,12 +91,21 @@ def _client(args):
     from daemon.net.client import DaemonClient
 
     cfg = load_config(args.config)
-    return cfg, DaemonClient(cfg, args.connect, args.zenoh_config, timeout_s=args.timeout_s)
+    return cfg, DaemonClient(cfg, args.connect, args.zenoh_config, timeout_s=args.timeout_s,
+                             daemon_id=args.daemon_id)
 
 
 def _run(args, body: Callable) -> int:
+    import re
+
+    from daemon.net.client import AmbiguousReply, ForeignReply
+    from daemon.net.config import ZENOH_ID_PATTERN
     from daemon.net.session import NetError
 
+    if args.daemon_id is not None and not re.fullmatch(ZENOH_ID_PATTERN, args.daemon_id):
+        print(f"hydrotrack {args.command}: --daemon-id: {args.daemon_id!r} is not a Zenoh id "
+              "(1 to 32 lowercase hex digits, no leading zero)", file=sys.stderr)
+        return 2
     try:
         cfg, client = _client(args)
     except NetError as exc:
@@ -98,6 +113,9 @@ def _run(args, body: Callable) -> int:
         return NO_DAEMON
     try:
         return body(cfg, client)
+    except (AmbiguousReply, ForeignReply) as exc:
+        print(f"hydrotrack {args.command}: REFUSED, NOT THE DAEMON'S ANSWER: {exc}", file=sys.stderr)
+        return NOT_THE_DAEMON
     except NetError as exc:
         print(f"hydrotrack {args.command}: {exc}", file=sys.stderr)
         return NO_DAEMON
@@ -140,7 +158,8 @@ def cmd_status(args) -> int:
 
 
 def format_status(st: dict) -> str:
-    lines = [f"machine {st.get('machine', '?')}: {st.get('state', '?')}"]
+    lines = [f"machine {st.get('machine', '?')}: {st.get('state', '?')}"
+             + (f"   (daemon Zenoh id {st['zenoh_id']})" if st.get("zenoh_id") else "")]
     axes = st.get("axes")
     if isinstance(axes, dict):
         for name, a in axes.items():

@@ -1,5 +1,25 @@
 """A client of a running daemon over Zenoh: what the CLI (and tests, and a vision computer written
 in Python) use. Client mode, connecting to the daemon's listen endpoints (``session.client_config``).
+
+Whose answer is taken. Without an access-control config any process that reaches the Zenoh network
+can declare queryables on the daemon's keys and answer in its place. So every query goes to every
+queryable (``QueryTarget.ALL``) with no consolidation (``ConsolidationMode.NONE``: Zenoh would
+otherwise keep one reply per key and drop the rest, possibly the daemon's), replies must be on the
+queried key (``ReplyKeyExpr.MATCHING_QUERY``), and each reply's ``replier_id`` (the Zenoh id of the
+session that sent it) is judged:
+
+* with the daemon's id pinned (``zenoh.daemon_id`` in the config, which the daemon also opens its
+  session with, or ``--daemon-id``): only its replies count; any other is dropped with a warning,
+  and if only others answered, ``ForeignReply``;
+* unpinned: one replier is taken as the daemon (nothing better is known); two or more is
+  ``AmbiguousReply``, never a guess.
+
+A status reply also carries the daemon's ``zenoh_id``; one that disagrees with its replier is dropped.
+What this does not do: it cannot tell a forger from the daemon when the forger answers alone
+(daemon down, id not pinned), and a pinned id does not stop a process that forges its Zenoh id too
+(an id is configuration, not a secret). Subscriptions (events, telemetry, status stream) and the
+liveliness token carry no checked identity at all. The real protection is authentication and the
+ACL (``config/zenoh-acl.example.json5``): with it, only the daemon's user may reply on these keys.
 """
 
 from __future__ import annotations
@@ -19,12 +39,48 @@ class NoReply(NetError):
     """Nobody answered: the daemon is not running, not reachable, or the ACL refused us."""
 
 
+class ForeignReply(NetError):
+    """Only Zenoh sessions other than the pinned daemon answered (a forger, or another daemon)."""
+
+
+class AmbiguousReply(NetError):
+    """More than one Zenoh session answered and no daemon id is pinned: no answer is taken."""
+
+
+def replier_of(reply: zenoh.Reply) -> str | None:
+    """The Zenoh id of the session that sent ``reply`` (``Reply.replier_id``, zenoh 1.x), or None."""
+    rid = getattr(reply, "replier_id", None)
+    return None if rid is None else str(rid.zid)
+
+
+def _decode(r: zenoh.Reply) -> dict[str, Any]:
+    if r.ok is not None:
+        try:
+            value = json.loads(r.ok.payload.to_bytes())
+        except ValueError:
+            return {"ok": False, "error": f"undecodable reply on {r.ok.key_expr}"}
+        return value if isinstance(value, dict) else {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
+    return {"ok": False, "error": r.err.payload.to_string()}
+
+
+def _warn_stderr(text: str) -> None:
+    import sys
+
+    print(f"WARNING: {text}", file=sys.stderr)
+
+
 class DaemonClient:
     def __init__(self, cfg, connect: Sequence[str] | None = None, zenoh_config: str | Path | None = None,
-                 timeout_s: float = 3.0) -> None:
+                 timeout_s: float = 3.0, daemon_id: str | None = None,
+                 warn: Callable[[str], None] = _warn_stderr) -> None:
         self.keys = KeySpace(cfg.machine)
         self.axes = tuple(cfg.axes)
         self.timeout_s = timeout_s
+        #: the daemon's Zenoh id when pinned (only its replies count), else None
+        self.daemon_id = daemon_id or cfg.zenoh.daemon_id
+        #: the Zenoh id whose reply was taken last
+        self.replier_id: str | None = None
+        self.warn = warn
         self._zc = client_config(cfg.zenoh, connect, zenoh_config)
         self.endpoints = self._zc.get_json("connect/endpoints")
         self.session = open_session(self._zc, "client")
@@ -39,25 +95,48 @@ class DaemonClient:
         self.close()
 
     # -- queries ----------------------------------------------------------------------------------
+    def replies(self, key: str, payload: bytes | None = None,
+                timeout_s: float | None = None) -> list[tuple[str | None, dict[str, Any]]]:
+        """Every reply to a query on ``key`` from every queryable, as (replier's Zenoh id, decoded
+        JSON); an error reply becomes ``{"ok": false, ...}``. No identity check here (``_one``)."""
+        return [(replier_of(r), _decode(r))
+                for r in self.session.get(key, payload=payload, timeout=timeout_s or self.timeout_s,
+                                          target=zenoh.QueryTarget.ALL,
+                                          consolidation=zenoh.ConsolidationMode.NONE,
+                                          accept_replies=zenoh.ReplyKeyExpr.MATCHING_QUERY)]
+
     def get_json(self, key: str, payload: bytes | None = None, timeout_s: float | None = None) -> list[dict[str, Any]]:
-        """Every reply to a query on ``key``, decoded (an error reply becomes ``{"ok": false, ...}``)."""
-        out = []
-        for r in self.session.get(key, payload=payload, timeout=timeout_s or self.timeout_s):
-            if r.ok is not None:
-                try:
-                    out.append(json.loads(r.ok.payload.to_bytes()))
-                except ValueError:
-                    out.append({"ok": False, "error": f"undecodable reply on {r.ok.key_expr}"})
-            else:
-                out.append({"ok": False, "error": r.err.payload.to_string()})
-        return out
+        """Every reply to a query on ``key``, decoded, whoever sent it."""
+        return [value for _, value in self.replies(key, payload, timeout_s)]
 
     def _one(self, key: str, payload: bytes | None = None, timeout_s: float | None = None) -> dict[str, Any]:
-        replies = self.get_json(key, payload, timeout_s)
-        if not replies:
+        """The daemon's reply on ``key``: see the module docstring for whose reply that is."""
+        got = self.replies(key, payload, timeout_s)
+        if not got:
             raise NoReply(f"no reply on {key} within {timeout_s or self.timeout_s:g} s via {self.endpoints}: is the "
                           "daemon running, reachable, and does its access control let this identity ask?")
-        return replies[0]
+        kept = []
+        for zid, value in got:
+            claimed = value.get("zenoh_id")
+            if claimed is not None and claimed != zid:
+                self.warn(f"dropped a reply on {key} from Zenoh session {zid} that claims to be {claimed}: forged")
+            elif self.daemon_id is not None and zid != self.daemon_id:
+                self.warn(f"dropped a reply on {key} from Zenoh session {zid}: not the daemon "
+                          f"(pinned {self.daemon_id}); another process answers on the daemon's keys")
+            else:
+                kept.append((zid, value))
+        if not kept:
+            raise ForeignReply(f"no reply on {key} from the daemon{f' {self.daemon_id}' if self.daemon_id else ''}: "
+                               f"only other Zenoh sessions answered ({', '.join(sorted({str(z) for z, _ in got}))})")
+        ids = sorted({str(z) for z, _ in kept})
+        if len(ids) > 1:
+            self.warn(f"{len(ids)} Zenoh sessions answered on {key}: {', '.join(ids)}. At most one is the daemon; "
+                      "another process answers on its keys (without an access-control config any local process "
+                      "can). Pin the daemon's id (--daemon-id, zenoh.daemon_id) or deploy the ACL.")
+            raise AmbiguousReply(f"{len(ids)} Zenoh sessions answered on {key} ({', '.join(ids)}) and no daemon id is "
+                                 "pinned: no answer taken")
+        self.replier_id, value = kept[0]
+        return value
 
     def alive(self, timeout_s: float = 1.0) -> bool:
         """Is the daemon's liveliness token present? A liveliness subscriber with history (a

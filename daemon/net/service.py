@@ -258,6 +258,8 @@ class ZenohService:
         except Exception as exc:  # noqa: BLE001 - status goes out even when the runtime's part fails
             st = {"error": f"the runtime's status() failed: {exc!r}"}
         st.setdefault("machine", self.keys.machine)
+        if self.session is not None:  # what a client pins (--daemon-id); it checks replies against it
+            st["zenoh_id"] = str(self.session.zid())
         st["net"] = self.stats()
         return st
 

@@ -33,12 +33,15 @@ def _insert(c: zenoh.Config, key: str, value) -> None:
 
 def daemon_config(zc: ZenohConfig) -> zenoh.Config:
     if zc.config_file:
-        return _from_file(zc.config_file)
-    c = zenoh.Config()
-    _insert(c, "mode", zc.mode)
-    _insert(c, "listen/endpoints", list(zc.listen))
-    _insert(c, "connect/endpoints", list(zc.connect))
-    _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+        c = _from_file(zc.config_file)
+    else:
+        c = zenoh.Config()
+        _insert(c, "mode", zc.mode)
+        _insert(c, "listen/endpoints", list(zc.listen))
+        _insert(c, "connect/endpoints", list(zc.connect))
+        _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+    if zc.daemon_id:  # the id clients pin (daemon/net/client.py): the session takes it as its own
+        _insert(c, "id", zc.daemon_id)
     return c
 
 
