@@ -94,8 +94,8 @@ class Valve(_Strict):
 class Design(_Strict):
     """Inputs of the gain design (paper section VI-B, VI-C; ``hydrotrack tune`` prints the result)."""
 
-    # omega_n: a loop sampled at 1 kHz cannot be designed past ~1/10 of the sampling rate in rad/s
-    # (2000 rad/s is already 1/3 of the Nyquist frequency); zeta past 10 is no longer a design.
+    # omega_n: 2000 rad/s (318 Hz) is already past half the 500 Hz Nyquist frequency of the 1 kHz
+    # loop, 20x the paper's design; zeta past 10 is no longer a design.
     natural_frequency_rad_s: float = Field(100.0, gt=0, le=2000.0, description="omega_n of eq. 26 (paper: 100)")
     damping_ratio: float = Field(0.7, gt=0, le=10.0, description="zeta of eq. 26 (paper: 0.7)")
     full_current_accel_error_m_per_s2: float = Field(
@@ -135,7 +135,8 @@ class ObserverGains(_Strict):
     """Observer gains; left out, they take the designed values."""
 
     # The observer caps its per-step gain at 1 (daemon/control/observer.py), so a big k_v is safe
-    # numerically; 1e5 rad/s is 100x the sampling rate, past which the filter is no filter at all.
+    # numerically; 1e5 rad/s is 200x the paper's 500 and 16x the 1 kHz sampling rate (6283 rad/s),
+    # where the filter is no filter at all.
     velocity_gain_rad_s: float | None = Field(None, gt=0, le=1.0e5, description="k_v (paper: 500)")
     friction_gain: float | None = Field(None, gt=0, le=1.0e7, description="k of eq. 8 (3300 N*(s/m)^mu here)")
     max_gap_s: float = Field(0.004, gt=0, le=0.1, description="longest sample gap the observer integrates over")

@@ -52,6 +52,9 @@ def parse_embedded_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
     def bad(errors: list[tuple[str, str]]) -> HalOptionsError:
         return HalOptionsError(errors, "embedded backend: ")
 
+    def one_line(err: Exception) -> str:  # the plant's errors come one per line
+        return "; ".join(line.strip().rstrip(":") for line in str(err).splitlines() if line.strip())
+
     try:
         o = EmbeddedOptions.model_validate(dict(options))
     except ValidationError as exc:
@@ -60,12 +63,12 @@ def parse_embedded_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
     try:
         params = load_plant_params(o.plant_config, ())
     except PlantConfigError as err:
-        raise bad([(f"{_PREFIX}.plant_config", str(err))]) from None
+        raise bad([(f"{_PREFIX}.plant_config", one_line(err))]) from None
     if plant_set:
         try:
             params = load_plant_params(o.plant_config, plant_set)
         except PlantConfigError as err:
-            raise bad([(f"{_PREFIX}.plant_set", str(err))]) from None
+            raise bad([(f"{_PREFIX}.plant_set", one_line(err))]) from None
     ip = o.initial_position_m
     if isinstance(ip, dict):
         unknown = sorted(set(ip) - set(axes))

@@ -28,7 +28,8 @@ class PlantConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # No plant value means anything at infinity, and one NaN would turn every state NaN.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 class ValveParams(_Section):
