@@ -272,11 +272,16 @@ def run_and_supervise(cfg: DaemonConfig) -> None:
         assert str(err)  # a clean refusal is allowed; an exception of another type is not
         return
     try:
-        for slot in d.loop.slots:  # every threshold the supervision compares with is a number
-            s = slot.safety
+        for slot in d.loop.slots:  # every threshold the supervision compares with can be reached
+            s, ax = slot.safety, cfg.axes[slot.name]
             for attr in ("stale_timeout_s", "max_speed_m_per_s", "x_min_m", "x_max_m", "following_error_m",
                          "p_min_Pa", "p_max_Pa", "p_sum_min_Pa", "saturation_time_s"):
                 assert math.isfinite(getattr(s, attr)), attr
+            assert 0.0 <= s.x_min_m < s.x_max_m <= ax.mechanics.stroke_m  # soft-limit fault inside the stroke
+            assert s.following_error_m < ax.limits.soft_max_m - ax.limits.soft_min_m
+            assert s.max_speed_m_per_s > ax.limits.velocity_m_per_s
+            assert s.p_min_Pa < s.p_max_Pa and s.p_sum_min_Pa < 2 * s.p_max_Pa
+            assert s.stale_timeout_s <= 1.0 and s.saturation_time_s <= 10.0
         d.start_loop()
         _wait_loop_time(d, 0.02)
         d.command("enable")
