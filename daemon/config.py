@@ -19,7 +19,7 @@ import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -253,7 +253,8 @@ class LoopConfig(_Strict):
     helper_priority: int = Field(
         1, ge=0, le=95, description="SCHED_FIFO priority of the daemon's other threads (they share the GIL "
                                     "with the loop: see daemon/loop/rt.py setup_helper_threads); 0: SCHED_OTHER")
-    cpus: list[int] | None = Field(None, min_length=1, description="CPU affinity of the loop thread (None: leave as is)")
+    cpus: list[Annotated[int, Field(ge=0, le=4095)]] | None = Field(
+        None, min_length=1, description="CPU affinity of the loop thread (None: leave as is)")
     lock_memory: bool = True
     gc_freeze: bool = True
     # More than one sample period is no interval for the loop's deadline (the loop would miss it).
@@ -528,9 +529,31 @@ def validate_hal(cfg: DaemonConfig) -> list[tuple[str, str]]:
     return cls.validate_options(tuple(cfg.axes), cfg.hal.options, cfg.sample_period_s)
 
 
+def validate_zenoh(cfg: DaemonConfig) -> list[tuple[str, str]]:
+    """The daemon's Zenoh session config as start-up builds it (``config_file`` readable, valid
+    JSON5), without opening a session."""
+    if not cfg.zenoh.enabled:
+        return []
+    from daemon.net.session import NetError, daemon_config
+
+    def one_line(err: Exception) -> str:  # zenoh's parser errors span lines and end " at /src/file.rs:N"
+        text = str(err)
+        cut = text.find(" at /")
+        return " ".join((text[:cut] if cut > 0 else text).split())
+
+    try:
+        daemon_config(cfg.zenoh)
+    except NetError as err:
+        return [("zenoh.config_file" if cfg.zenoh.config_file else "zenoh", one_line(err))]
+    except Exception as err:  # noqa: BLE001 - zenoh's own errors (ZError and others)
+        return [("zenoh", one_line(err))]
+    return []
+
+
 def check_config(cfg: DaemonConfig, source: str) -> DaemonConfig:
-    """Raise ``ConfigError`` with the HAL's errors, if any (after ``load_config``)."""
-    errors = validate_hal(cfg)
+    """Raise ``ConfigError`` with what start-up would refuse beyond the model: the HAL backend's
+    option checks and the Zenoh session config (after ``load_config``)."""
+    errors = validate_hal(cfg) + validate_zenoh(cfg)
     if errors:
         raise ConfigError(source, errors)
     return cfg

@@ -100,10 +100,26 @@ def test_run_refuses_what_check_config_refuses(capsys):
     assert "  axes.x.safety.stale_timeout_s: Input should be a finite number" in capsys.readouterr().err
 
 
-def test_shipped_configs_pass(capsys):
+def test_shipped_configs_pass(tmp_path, capsys):
     assert _check(capsys)[0] == 0
+    # The machine example names /etc/hydrotrack/zenoh.json5: start-up needs that file, so does check-config.
     hw = str(default_config_path().parent / "hardware.example.toml")
-    assert main(["check-config", hw]) == 0
+    zconf = tmp_path / "zenoh.json5"
+    zconf.write_text('{ mode: "client" }\n')
+    assert main(["check-config", hw, "--set", f'zenoh.config_file="{zconf}"']) == 0
+    assert main(["check-config", hw, "--set", f'zenoh.config_file="{tmp_path}/missing.json5"']) == 2
+    assert f"  zenoh.config_file: Zenoh config file {tmp_path}/missing.json5 does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sets, path", [
+    (['zenoh.listen=["bogus"]'], "zenoh.listen"),
+    (['zenoh.connect=["tcp/127.0.0.1:99999"]'], "zenoh.connect"),
+    (['zenoh.daemon_id="ABC"'], "zenoh.daemon_id"),
+    (["loop.cpus=[-1]"], "loop.cpus.0"),
+])
+def test_zenoh_and_loop_settings_start_up_would_refuse(capsys, sets, path):
+    rc, lines = _check(capsys, *sets)
+    assert rc == 2 and any(line.startswith(f"  {path}: ") for line in lines), lines
 
 
 # -- issue 12 item 3: the backends' own option checks, the same in check-config and at start-up ------

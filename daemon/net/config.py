@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+import re
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class _Strict(BaseModel):
@@ -13,6 +15,21 @@ class _Strict(BaseModel):
 #: hex, no leading zero.
 ZENOH_ID_PATTERN = r"^[1-9a-f][0-9a-f]{0,31}$"
 
+#: A Zenoh endpoint, ``<protocol>/<address>[?<metadata>][#<config>]`` (what zenoh 1.x parses).
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/([^?#\s]+)(\?[^#\s]*)?(#\S*)?$")
+
+
+def check_endpoint(e: str) -> str:
+    m = _ENDPOINT.match(e)
+    if not m:
+        raise ValueError(f"{e!r} is not a Zenoh endpoint: <protocol>/<address>[?<metadata>][#<config>], "
+                         "e.g. tcp/127.0.0.1:7447")
+    host, sep, port = m.group(1).rpartition(":")
+    if e.startswith(("tcp/", "udp/", "tls/", "quic/", "ws/")) and (
+            not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535):
+        raise ValueError(f"{e!r}: the address must be HOST:PORT with a port in 1..65535")
+    return e
+
 
 class ZenohConfig(_Strict):
     """How the daemon joins Zenoh. The default is a peer on loopback only, no multicast scouting."""
@@ -22,6 +39,12 @@ class ZenohConfig(_Strict):
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        return [check_endpoint(e) for e in v]
+
     config_file: str | None = Field(None, description="a full Zenoh JSON5 config (TLS, auth, ACL); overrides the fields above")
     client_config_file: str | None = Field(
         None, description="the Zenoh JSON5 config the CLI connects with (credentials of an ACL deployment); "
