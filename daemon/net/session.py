@@ -44,6 +44,8 @@ def daemon_config(zc: ZenohConfig) -> zenoh.Config:
         _insert(c, "connect/endpoints", list(zc.connect))
         _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
     _insert(c, "timestamping/enabled", True)
+    if zc.daemon_id:  # the id clients pin (daemon/net/client.py): the session takes it as its own
+        _insert(c, "id", zc.daemon_id)
     return c
 
 
