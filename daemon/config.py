@@ -173,6 +173,13 @@ class LoopConfig(_Strict):
     telemetry_rows: int = Field(16384, ge=64, description="ring of per-tick rows the publishers read")
     control_socket: str | None = Field(
         None, description="local control socket path (default: $RUNTIME_DIRECTORY/control.sock, else /tmp/hydrotrack-<machine>.sock)")
+    control_max_connections: int = Field(
+        16, ge=1, le=1024, description="control socket clients served at once; the next one is refused with an error line")
+    control_idle_timeout_s: float = Field(
+        10.0, gt=0, le=3600, description="a control client that completes no request (or takes no reply) for this long is closed")
+    lock_dir: str | None = Field(
+        None, description="directory of the single-instance lock files (default: $RUNTIME_DIRECTORY, else "
+                          "/run/hydrotrack if writable, else <tmp>/hydrotrack-locks-<uid>)")
 
 
 class LoggingConfig(_Strict):

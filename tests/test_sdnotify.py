@@ -133,7 +133,9 @@ def test_unit_file_keys_that_matter():
     assert svc["Type"] == "notify" and svc["NotifyAccess"] == "main"
     assert svc["WatchdogSec"] == "2s"
     assert svc["Restart"] == "on-failure"
-    assert svc["LimitRTPRIO"] == "95" and svc["LimitMEMLOCK"] == "infinity"
+    assert svc["LimitRTPRIO"] == "95" and svc["LimitMEMLOCK"] == "512M"
+    # CAP_IPC_LOCK would ignore LimitMEMLOCK (issue 10, defect 3: locked memory must be bounded).
+    assert "CAP_IPC_LOCK" not in svc["AmbientCapabilities"] and "CAP_IPC_LOCK" not in svc["CapabilityBoundingSet"]
     assert svc["ExecStart"].startswith("/opt/hydrotrack/.venv/bin/hydrotrack run --config ")
     assert svc.get("RestrictRealtime", "no") == "no"  # would forbid SCHED_FIFO on the loop thread
     assert "CPUSchedulingPolicy" not in svc  # only the loop thread is real-time

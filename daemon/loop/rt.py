@@ -8,6 +8,25 @@ Call it from the loop thread itself: on Linux the scheduler policy, affinity and
 with pid 0 belong to the calling thread only, and threads it creates afterwards inherit them, so
 start helper threads (Zenoh, CAN notifier) *before*, or they will compete at the loop's priority.
 
+MEMORY LOCKING: ``mlockall(MCL_CURRENT)`` from the loop thread, after start-up, and *not*
+``MCL_FUTURE``. The loop thread is started last (``Daemon.start_loop``): by then the HAL, the loop
+with its telemetry ring, Zenoh, the control socket and the recorder exist and every module is
+imported, so the call locks (and, being mlockall, faults in) every page the tick can touch: its
+stack, the interpreter's heap, the ring, the libraries' code. What comes later is not locked. We
+chose that over ``MCL_FUTURE`` because ``MCL_FUTURE`` locks *every* later mapping of *any* thread:
+each new thread's whole stack and malloc arena, each transient buffer of a request or a payload.
+That made locked memory a function of what clients do (issue 10: 200 idle control connections,
+one thread each, locked 1.6 GB and faulted the axes), and once ``RLIMIT_MEMLOCK`` is finite, as
+the unit sets it, a mapping past the limit fails (ENOMEM) in whichever thread asked, the loop
+included. What ``MCL_CURRENT`` gives up: memory the process maps after start-up can be faulted in
+on first touch. For the tick that is a minor fault (a zeroed page, microseconds, no disk: the
+target has no swap), and only when it outgrows the interpreter's existing pools, which a steady
+tick (floats from the free lists, rows into the preallocated ring) does not. Locked memory is
+measured by ``bench/control_socket.py`` (VmLck at rest and with 200 clients) and bounded by
+``tests/test_control_socket_hil.py``. Helper threads get small stacks
+(``set_helper_stack_size``) so the ones alive at ``mlockall`` time lock 1 MiB each, not 8 MB,
+and malloc keeps two arenas (``limit_malloc_arenas``), not one 64 MB reservation per thread.
+
 GC choice: ``gc.freeze()`` moves every object that exists after start-up into a permanent
 generation that no collection traverses again, so a collection costs only what was allocated
 since. We keep the collector *enabled* (thresholds raised for the older generations) rather than
@@ -27,6 +46,9 @@ from dataclasses import asdict, dataclass, field
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 PR_SET_TIMERSLACK = 29
+HELPER_STACK_BYTES = 1 << 20  # see set_helper_stack_size
+MALLOC_ARENAS = 2  # see limit_malloc_arenas
+M_ARENA_MAX = -8  # glibc <malloc.h>
 GC_THRESHOLDS = (700, 100, 1000)  # gen0 as default (short, frequent passes); older ones rarer
 
 
@@ -142,9 +164,56 @@ def _libc_setting(report: RtReport, item: str, call: str, granted: str, fn) -> N
 
 
 def _mlockall(report: RtReport) -> None:
-    _libc_setting(report, "mlockall", "mlockall(MCL_CURRENT|MCL_FUTURE)",
-                  "MCL_CURRENT|MCL_FUTURE: no page faults to disk for this process",
-                  lambda libc: libc.mlockall(MCL_CURRENT | MCL_FUTURE))
+    """``mlockall(MCL_CURRENT)``, once, when start-up is over: see ``MEMORY LOCKING`` above."""
+    _libc_setting(report, "mlockall", "mlockall(MCL_CURRENT)",
+                  "MCL_CURRENT after start-up: every page mapped now (loop, heap, libraries, thread "
+                  "stacks) is resident and locked; later mappings are not locked",
+                  lambda libc: libc.mlockall(MCL_CURRENT))
+
+
+def locked_kB(pid: int | str = "self") -> int:
+    """VmLck of a process in kB (0 where /proc is not available): what ``mlockall`` holds."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmLck:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def limit_malloc_arenas(n: int = MALLOC_ARENAS) -> str:
+    """At most ``n`` glibc malloc arenas (``mallopt(M_ARENA_MAX)``); returns what was set.
+
+    Call before the daemon creates any thread. glibc gives each thread that contends for malloc
+    its own arena, a 64 MB reservation, up to 8 per core; Zenoh's runtime threads took 13 of them,
+    and ``mlockall`` counts every reservation as locked: VmLck of a running daemon with Zenoh was
+    1.06 GB with the default, 277 MB with 2 arenas (``bench/control_socket.py``). Two keep the
+    loop thread off the main thread's arena lock most of the time; malloc under the GIL rarely
+    contends anyway."""
+    try:
+        rc = _libc().mallopt(M_ARENA_MAX, n)
+    except (OSError, AttributeError) as exc:
+        return f"malloc arenas left at the default: {exc}"
+    return f"at most {n} malloc arenas" if rc == 1 else "malloc arenas left at the default (mallopt refused)"
+
+
+def set_helper_stack_size(size_bytes: int = HELPER_STACK_BYTES) -> str:
+    """Stacks of threads created from now on (``threading.stack_size``); returns what was set.
+
+    Call before the daemon creates any thread. A thread's stack is mapped whole when the thread
+    starts, so the ones alive at ``mlockall`` time are locked whole: 8 MB each by default, 1 MiB
+    with this. 1 MiB is 4x what the deepest C recursion these threads can reach needs (``json``
+    decoding refuses at the recursion limit: checked with 60 000 nested brackets on a 256 KiB
+    stack), so a hostile request meets a ``RecursionError``, never a stack overflow."""
+    import threading
+
+    try:
+        threading.stack_size(size_bytes)
+    except (ValueError, RuntimeError) as exc:  # a platform that does not let us choose
+        return f"thread stacks left at the default: {exc}"
+    return f"thread stacks {size_bytes // 1024} KiB"
 
 
 def _timer_slack(report: RtReport) -> None:

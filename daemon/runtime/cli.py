@@ -24,16 +24,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = load_config(args.config, args.set)
     except ConfigError as exc:
         return _print_config_error(exc)
-    from daemon.runtime.control_socket import ControlServer, default_socket_path
+    from daemon.runtime.control_socket import default_socket_path
     from daemon.runtime.daemon import Daemon, DaemonError
-    from daemon.runtime.recorder import CsvRecorder
-    from daemon.runtime.script import ScriptError, ScriptRunner, load_script
-    from daemon.runtime.supervisor import Supervisor
+    from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir, instance_keys
+    from daemon.runtime.script import ScriptError, load_script
     from daemon.service.logging import configure_logging, get_logger
     from daemon.service.sdnotify import Notifier
 
     configure_logging(args.log_level or cfg.logging.level, cfg.logging.json_lines)
     log = get_logger("hydrotrack")
+    # Before any thread exists: the stacks alive when the loop locks memory are locked whole.
+    from daemon.loop.rt import limit_malloc_arenas, set_helper_stack_size
+
+    stacks = f"{set_helper_stack_size()}; {limit_malloc_arenas()}"
     # Read NOTIFY_SOCKET once and remove it, so no child process can speak for us.
     notifier = Notifier(unset_environment=True)
     try:
@@ -51,6 +54,37 @@ def cmd_run(args: argparse.Namespace) -> int:
             (log.info if item.granted or not item.requested else log.warning)(
                 "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
     daemon = Daemon(cfg, source=source)
+    sock_path = Path(args.socket) if args.socket else default_socket_path(cfg)
+    try:
+        backend = daemon.create_backend()
+    except DaemonError as err:
+        log.error("start-up failed", error=str(err))
+        notifier.status(f"start-up failed: {err}")
+        return 1
+    # One daemon per machine name, HAL endpoint and control socket: locked before the HAL is opened
+    # or the socket bound, so a refused second instance touches neither (daemon/runtime/instance_lock.py).
+    lock_dir = default_lock_dir(cfg.loop.lock_dir)
+    try:
+        lock = InstanceLock.acquire(lock_dir, instance_keys(cfg.machine, getattr(backend, "endpoint", None), sock_path),
+                                    config=source)
+    except (InstanceLockError, OSError) as err:
+        log.error("start-up refused", error=str(err), lock_dir=str(lock_dir))
+        notifier.status(f"start-up refused: {err}")
+        return 1
+    log.info("instance lock", lock_dir=str(lock_dir), locks=lock.info["locks"], memory=stacks)
+    try:
+        return _run_locked(args, cfg, daemon, sock_path, steps, notifier, log)
+    finally:
+        lock.release()
+
+
+def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, notifier, log) -> int:
+    from daemon.runtime.control_socket import ControlServer
+    from daemon.runtime.daemon import DaemonError
+    from daemon.runtime.recorder import CsvRecorder
+    from daemon.runtime.script import ScriptRunner
+    from daemon.runtime.supervisor import Supervisor
+
     try:
         daemon.open()
     except DaemonError as err:
@@ -74,9 +108,14 @@ def cmd_run(args: argparse.Namespace) -> int:
                 return 1
             log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen), connect=list(cfg.zenoh.connect),
                      config_file=cfg.zenoh.config_file, prefix=f"hydrotrack/{cfg.machine}")
-        sock_path = Path(args.socket) if args.socket else default_socket_path(cfg)
         server = ControlServer(sock_path, daemon, cfg, log)
-        server.start()
+        try:
+            server.start()
+        except OSError as err:
+            log.error("start-up failed: control socket", path=str(sock_path), error=str(err))
+            notifier.status(f"start-up failed: control socket {sock_path}: {err}")
+            server = None
+            return 1
         log.info("control socket", path=str(sock_path))
         if args.record:
             recorder = CsvRecorder(daemon.telemetry, args.record, daemon.lockstep, log)

@@ -71,15 +71,21 @@ class Daemon:
         assert self.loop is not None
         return self.loop.telemetry
 
-    def open(self) -> None:
-        """Open the HAL and build the loop (raises ``DaemonError`` with the reason)."""
+    def create_backend(self) -> HalBackend:
+        """Build the HAL backend without opening it (no I/O): its ``endpoint`` is what the
+        instance lock must cover before anything is opened. Raises ``DaemonError``."""
         cfg = self.cfg
         if self._backend is None:
             try:
                 self._backend = hal.create(cfg.hal.backend, list(cfg.axes), cfg.hal.options, cfg.sample_period_s)
             except hal.HalError as err:
                 raise DaemonError(f"HAL backend {cfg.hal.backend!r}: {err}") from None
-        b = self._backend
+        return self._backend
+
+    def open(self) -> None:
+        """Open the HAL and build the loop (raises ``DaemonError`` with the reason)."""
+        cfg = self.cfg
+        b = self.create_backend()
         try:
             b.open()
         except hal.HalError as err:

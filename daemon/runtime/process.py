@@ -102,7 +102,10 @@ def run_args(config: Path | str, socket_path: Path | str, extra: Sequence[str] =
 @contextlib.contextmanager
 def daemon_process(config: Path | str, socket_path: Path | str, *, extra: Sequence[str] = (),
                    env: Mapping[str, str] | None = None, wait_ready: bool = True, start_timeout_s: float = 20.0,
-                   stop_timeout_s: float = 10.0) -> Iterator[DaemonProcess]:
+                   stop_timeout_s: float = 10.0, lock_dir: Path | str | None = None) -> Iterator[DaemonProcess]:
+    """``lock_dir``: the instance locks' directory (``loop.lock_dir``); default ``locks/`` beside the
+    socket, so daemons of one test (one socket directory) exclude each other as on a machine, and
+    test runs side by side on one computer (same machine name) do not."""
     repo = Path(__file__).resolve().parents[2]
     e = dict(os.environ)
     e.pop("NOTIFY_SOCKET", None)
@@ -110,6 +113,8 @@ def daemon_process(config: Path | str, socket_path: Path | str, *, extra: Sequen
     e.update(env or {})
     e["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), e.get("PYTHONPATH", "")) if p)
     e.setdefault("PYTHONUNBUFFERED", "1")
+    locks = Path(lock_dir) if lock_dir is not None else Path(socket_path).parent / "locks"
+    extra = ["--set", f"loop.lock_dir={json.dumps(str(locks))}", *extra]  # first: an explicit --set wins
     proc = subprocess.Popen(run_args(config, socket_path, extra), stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=e)
     dp = DaemonProcess(proc, Path(socket_path))

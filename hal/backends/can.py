@@ -76,6 +76,8 @@ class CanBackend(hal.HalBackend):
         self.cfg: CanConfig = canopts.resolve(self.options, self.axes, self.sample_period_s)
         o = self.cfg.options
         self.lockstep = o.lockstep
+        #: The bus this backend drives; a second daemon must not share it (``daemon/runtime/instance_lock.py``).
+        self.endpoint = f"can:{o.interface}:{o.channel}" + (f"@{o.host}:{o.port}" if o.host is not None else "")
         if o.activate_timeout_ms * 1e-3 <= o.valve_status_every_sync * self.sample_period_s:
             raise HalConfigError(
                 f"can backend: hal.options.activate_timeout_ms ({o.activate_timeout_ms} ms) must exceed the valve "

@@ -70,6 +70,8 @@ class EmulatorBackend(hal.HalBackend):
         # Per instance: the same class talks to a real-time or a lockstep emulator.
         self.lockstep = bool(o.get("lockstep", False))
         self.timeout_s = float(o.get("timeout_ms", 100.0)) * 1e-3
+        #: What a second daemon must not share with this one (``daemon/runtime/instance_lock.py``).
+        self.endpoint = f"udp:{self.host}:{self.port}"
         if self.timeout_s <= 0:
             raise HalConfigError("emulator backend: timeout_ms must be > 0")
         self._cal = self._calibrations(o.get("calibration"))
