@@ -321,11 +321,16 @@ def request(path: Path | str, obj: dict[str, Any], timeout_s: float = 5.0) -> di
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout_s)
         s.connect(str(path))
-        s.sendall(json.dumps(obj).encode() + b"\n")
+        try:
+            s.sendall(json.dumps(obj).encode() + b"\n")
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # refused (too many clients): its one-line reason may still be there to read
         buf = b""
         while not buf.endswith(b"\n"):
             chunk = s.recv(65536)
             if not chunk:
                 break
             buf += chunk
+    if not buf:
+        raise ConnectionError(f"the daemon at {path} closed the connection without a reply")
     return json.loads(buf)
