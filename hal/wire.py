@@ -9,18 +9,26 @@ Common header (6 bytes, first in every frame)::
 
     off size type  field
     0   2    u16   magic        0x5448 ("HT" on the wire: 0x48 0x54)
-    2   1    u8    version      WIRE_VERSION (1); any other version is rejected
+    2   1    u8    version      WIRE_VERSION (2); any other version is rejected (version 1 had no epoch)
     3   1    u8    type         SENSOR=1 COMMAND=2 TRUTH=3 HELLO=4 CONTROL=5 CONTROL_REPLY=6
     4   1    u8    n_axes       1..MAX_AXES for SENSOR/COMMAND/TRUTH; HELLO: client's count or 0; CONTROL*: 0
     5   1    u8    flags        per type, see below (unknown bits must be 0 and are ignored)
 
-SENSOR (emulator -> daemon), 22 + 10 * n_axes bytes::
+Session epoch. Every SENSOR, COMMAND and HELLO frame carries its sender's ``epoch``: a random
+non-zero u32 drawn when that process (emulator) or backend instance (daemon) starts, constant for
+its life. Sequence numbers count within one epoch: a receiver that sees a new epoch knows its peer
+restarted (the plant's state, its watchdog and its sequence started afresh, as a CANopen device
+announces with its boot-up message), re-synchronises its sequence tracking instead of dropping
+every frame as older than the last one of the dead peer, and reports the restart.
+
+SENSOR (emulator -> daemon), 26 + 10 * n_axes bytes::
 
     6   4    u32   seq          +1 per frame the emulator produced (wraps at 2**32)
     10  8    u64   t_ns         time of the measurement: CLOCK_MONOTONIC ns in real time,
                                 simulated ns since start in lockstep (header flag SF_LOCKSTEP set)
     18  4    u32   cmd_echo     seq of the last COMMAND applied to the plant (0 before the first)
-    per axis i, at 22 + 10 * i:
+    22  4    u32   epoch        the emulator's session epoch
+    per axis i, at 26 + 10 * i:
     +0  4    i32   position     counts of 25 um (the axis calibration's resolution) from the sensor zero
     +4  2    u16   p_head       ADC counts, 12-bit (0..4095)
     +6  2    u16   p_rod        ADC counts, 12-bit (0..4095)
@@ -35,18 +43,19 @@ SENSOR (emulator -> daemon), 22 + 10 * n_axes bytes::
                  8 some fault is injected on this axis (emulator test instrument, never on hardware)
     SENSOR header flags: bit 0 SF_LOCKSTEP (t_ns is simulated time)
 
-COMMAND (daemon -> emulator), 18 + 6 * n_axes bytes::
+COMMAND (daemon -> emulator), 22 + 6 * n_axes bytes::
 
     6   4    u32   seq          +1 per command (the emulator drops a seq that is not newer than the
-                                last it applied; a HELLO or a new client address resets that)
+                                last it applied; a HELLO, a new client address or a new epoch resets that)
     10  8    u64   t_ns         daemon's clock when sent (diagnostics only)
-    per axis i, at 18 + 6 * i:
+    18  4    u32   epoch        the daemon backend's session epoch
+    per axis i, at 22 + 6 * i:
     +0  4    i32   current_uA   servovalve current in microamps, signed (positive extends)
     +4  2    u16   flags        bit 0 CF_ENABLE (cleared: amplifier disabled, fail-safe current)
     COMMAND header flags: bit 0 CHF_LATCH_ONLY (lockstep: latch the currents, do not advance, no reply;
                                                  real time: ignored)
 
-TRUTH (emulator -> truth subscribers; a test/experiment instrument), 18 + 64 * n_axes bytes::
+TRUTH (emulator -> truth subscribers; a test/experiment instrument, no epoch), 18 + 64 * n_axes bytes::
 
     6   4    u32   seq          the seq of the SENSOR frame of the same instant
     10  8    u64   t_ns         as in SENSOR
@@ -54,7 +63,7 @@ TRUTH (emulator -> truth subscribers; a test/experiment instrument), 18 + 64 * n
          position_m, velocity_m_per_s, acceleration_m_per_s2, friction_N, spool (normalised -1..1),
          p_head_Pa, p_rod_Pa, current_A (the current the plant actually holds, after watchdog/faults)
 
-HELLO (daemon -> emulator), 18 bytes: header + u32 seq + u64 t_ns. Registers the sender as the
+HELLO (daemon -> emulator), 22 bytes: header + u32 seq + u64 t_ns + u32 epoch. Registers the sender as the
 peer, resets command-sequence tracking, and is answered with the SENSOR frame of the present instant
 (the lockstep client needs one frame before its first command).
 
@@ -64,7 +73,7 @@ reply ``{"id": same, "ok": bool, "error": str (if not ok), ...}``. Commands:
 
     ping                                   -> {"pong": true, "t_ns": emulator monotonic ns}
     info                                   -> {"axes": [...], "lockstep": bool, "period_s", "watchdog_ms",
-                                               "failsafe_current_A", "wire_version"}
+                                               "failsafe_current_A", "wire_version", "epoch"}
     status                                 -> info + {"faults": {...}, "link": {...}, "counters": {...}}
     subscribe_truth / unsubscribe_truth    -> the sender gets (stops getting) TRUTH frames every tick
     fault  {"kind": K, "axis": name|null, ...args}   (axis null: every axis; link faults are global)
@@ -86,6 +95,7 @@ from __future__ import annotations
 
 import enum
 import json
+import os
 import struct
 from dataclasses import dataclass, field
 from typing import Any
@@ -93,7 +103,7 @@ from typing import Any
 from hal.errors import HalError
 
 MAGIC = 0x5448
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 MAX_AXES = 16
 MAX_DATAGRAM = 2048
 MAX_CONTROL_PAYLOAD = MAX_DATAGRAM - 6
@@ -145,13 +155,15 @@ CHF_LATCH_ONLY = 1  # COMMAND header flag
 CF_ENABLE = 1  # COMMAND per-axis flag
 
 HEADER = struct.Struct("<HBBBB")
-SENSOR_HEAD = struct.Struct("<HBBBBIQI")
+SENSOR_HEAD = struct.Struct("<HBBBBIQII")  # ..., seq, t_ns, cmd_echo, epoch
 SENSOR_AXIS = struct.Struct("<iHHH")
-COMMAND_HEAD = struct.Struct("<HBBBBIQ")
+COMMAND_HEAD = struct.Struct("<HBBBBIQI")  # ..., seq, t_ns, epoch
 COMMAND_AXIS = struct.Struct("<iH")
 TRUTH_HEAD = struct.Struct("<HBBBBIQ")
 TRUTH_AXIS = struct.Struct("<8d")
-HELLO_FRAME = struct.Struct("<HBBBBIQ")
+HELLO_FRAME = struct.Struct("<HBBBBIQI")  # ..., seq, t_ns, epoch
+#: Index of ``epoch`` in ``SENSOR_HEAD.unpack_from`` / ``COMMAND_HEAD`` / ``HELLO_FRAME`` tuples.
+SENSOR_EPOCH, COMMAND_EPOCH, HELLO_EPOCH = 8, 7, 7
 
 I32_MIN, I32_MAX = -(2**31), 2**31 - 1
 U32_MASK = 0xFFFFFFFF
@@ -167,6 +179,11 @@ def command_size(n_axes: int) -> int:
 
 def truth_size(n_axes: int) -> int:
     return TRUTH_HEAD.size + TRUTH_AXIS.size * n_axes
+
+
+def new_epoch() -> int:
+    """A session epoch: random, non-zero, u32 (two starts share one with probability 2**-32)."""
+    return int.from_bytes(os.urandom(4), "little") or 1
 
 
 def seq_newer(a: int, b: int) -> bool:
@@ -253,11 +270,12 @@ def validate(buf: bytes | bytearray | memoryview, nbytes: int | None = None,
 class _FrameWriter:
     """One preallocated buffer per frame kind: packing a frame never allocates."""
 
-    __slots__ = ("n_axes", "buf", "view", "size")
+    __slots__ = ("n_axes", "buf", "view", "size", "epoch")
 
-    def __init__(self, n_axes: int) -> None:
+    def __init__(self, n_axes: int, epoch: int = 0) -> None:
         _check_axes(n_axes)
         self.n_axes = n_axes
+        self.epoch = epoch & U32_MASK  # the sender's session epoch (SENSOR, COMMAND)
         self.size = self._size(n_axes)
         self.buf = bytearray(self.size)
         self.view = memoryview(self.buf)
@@ -275,7 +293,7 @@ class SensorWriter(_FrameWriter):
 
     def head(self, seq: int, t_ns: int, cmd_echo: int, flags: int = 0) -> memoryview:
         SENSOR_HEAD.pack_into(self.buf, 0, MAGIC, WIRE_VERSION, SENSOR, self.n_axes, flags,
-                              seq & U32_MASK, t_ns, cmd_echo & U32_MASK)
+                              seq & U32_MASK, t_ns, cmd_echo & U32_MASK, self.epoch)
         return self.view
 
     def axis(self, i: int, position_counts: int, p_head_counts: int, p_rod_counts: int, status: int) -> None:
@@ -295,7 +313,7 @@ class CommandWriter(_FrameWriter):
 
     def head(self, seq: int, t_ns: int, flags: int = 0) -> memoryview:
         COMMAND_HEAD.pack_into(self.buf, 0, MAGIC, WIRE_VERSION, COMMAND, self.n_axes, flags,
-                               seq & U32_MASK, t_ns)
+                               seq & U32_MASK, t_ns, self.epoch)
         return self.view
 
     def axis(self, i: int, current_A: float, enable: bool) -> None:
@@ -327,8 +345,8 @@ def _check_axes(n_axes: int) -> None:
         raise WireAxisCountError(f"axis count {n_axes} outside 1..{MAX_AXES}")
 
 
-def pack_hello(seq: int, t_ns: int, n_axes: int = 0) -> bytes:
-    return HELLO_FRAME.pack(MAGIC, WIRE_VERSION, HELLO, n_axes, 0, seq & U32_MASK, t_ns)
+def pack_hello(seq: int, t_ns: int, n_axes: int = 0, epoch: int = 0) -> bytes:
+    return HELLO_FRAME.pack(MAGIC, WIRE_VERSION, HELLO, n_axes, 0, seq & U32_MASK, t_ns, epoch & U32_MASK)
 
 
 def pack_control(obj: dict[str, Any], reply: bool = False) -> bytes:
@@ -366,6 +384,7 @@ class SensorFrame:
     cmd_echo: int
     flags: int
     axes: list[SensorAxis] = field(default_factory=list)
+    epoch: int = 0
 
 
 @dataclass(slots=True)
@@ -388,6 +407,7 @@ class CommandFrame:
     t_ns: int
     flags: int
     axes: list[CommandAxis] = field(default_factory=list)
+    epoch: int = 0
 
 
 @dataclass(slots=True)
@@ -415,6 +435,7 @@ class HelloFrame:
     seq: int
     t_ns: int
     n_axes: int
+    epoch: int = 0
 
 
 @dataclass(slots=True)
@@ -431,21 +452,21 @@ def decode(buf: bytes | bytearray | memoryview, nbytes: int | None = None) -> Fr
     n = len(buf) if nbytes is None else nbytes
     mtype = validate(buf, n)
     if mtype == SENSOR:
-        _, _, _, na, flags, seq, t_ns, echo = SENSOR_HEAD.unpack_from(buf, 0)
+        _, _, _, na, flags, seq, t_ns, echo, epoch = SENSOR_HEAD.unpack_from(buf, 0)
         axes = [SensorAxis(*SENSOR_AXIS.unpack_from(buf, SENSOR_HEAD.size + SENSOR_AXIS.size * i))
                 for i in range(na)]
-        return SensorFrame(seq, t_ns, echo, flags, axes)
+        return SensorFrame(seq, t_ns, echo, flags, axes, epoch)
     if mtype == COMMAND:
-        _, _, _, na, flags, seq, t_ns = COMMAND_HEAD.unpack_from(buf, 0)
+        _, _, _, na, flags, seq, t_ns, epoch = COMMAND_HEAD.unpack_from(buf, 0)
         caxes = [CommandAxis(*COMMAND_AXIS.unpack_from(buf, COMMAND_HEAD.size + COMMAND_AXIS.size * i))
                  for i in range(na)]
-        return CommandFrame(seq, t_ns, flags, caxes)
+        return CommandFrame(seq, t_ns, flags, caxes, epoch)
     if mtype == TRUTH:
         _, _, _, na, flags, seq, t_ns = TRUTH_HEAD.unpack_from(buf, 0)
         taxes = [TruthAxis(*TRUTH_AXIS.unpack_from(buf, TRUTH_HEAD.size + TRUTH_AXIS.size * i))
                  for i in range(na)]
         return TruthFrame(seq, t_ns, flags, taxes)
     if mtype == HELLO:
-        _, _, _, na, _, seq, t_ns = HELLO_FRAME.unpack_from(buf, 0)
-        return HelloFrame(seq, t_ns, na)
+        _, _, _, na, _, seq, t_ns, epoch = HELLO_FRAME.unpack_from(buf, 0)
+        return HelloFrame(seq, t_ns, na, epoch)
     return ControlMessage(mtype == CONTROL_REPLY, unpack_control(buf, n))

@@ -83,10 +83,14 @@ class EmulatorServer:
         self.host, self.port = self.sock.getsockname()[:2]
         self.peer: tuple[str, int] | None = peer
         self._cmd_addr: tuple[str, int] | None = None
+        self._cmd_epoch: int | None = None  # the commanding client's session epoch
         self.subscribers: list[tuple[str, int]] = []
 
         self._rx = bytearray(wire.MAX_DATAGRAM)
-        self._sw = wire.SensorWriter(n)
+        # This process's session epoch (hal/wire.py): a restarted emulator is a new session to the
+        # daemon, which then re-synchronises instead of taking our seq 1 as older than the last one.
+        self.epoch = wire.new_epoch()
+        self._sw = wire.SensorWriter(n, self.epoch)
         self._tw = wire.TruthWriter(n)
         self._flags = wire.SF_LOCKSTEP if self.lockstep else 0
         # Latest valid command and what the valves actually get.
@@ -299,18 +303,20 @@ class EmulatorServer:
         elif mtype == wire.HELLO:
             self.peer = addr
             self._cmd_addr = addr
+            self._cmd_epoch = wire.HELLO_FRAME.unpack_from(buf, 0)[wire.HELLO_EPOCH]
             self.last_cmd_seq = None
             self._send(self._sw.view, addr)  # the frame of the present instant
         else:
             self.counters["rx_bad"] += 1  # SENSOR/TRUTH/CONTROL_REPLY are not for us
 
     def _on_command(self, buf: bytes | bytearray, n: int, addr: tuple[str, int], now_ns: int) -> None:
-        _, _, _, na, hflags, seq, _t = wire.COMMAND_HEAD.unpack_from(buf, 0)
+        _, _, _, na, hflags, seq, _t, epoch = wire.COMMAND_HEAD.unpack_from(buf, 0)
         if na != self.n:
             self.counters["rx_bad"] += 1
             return
-        if addr != self._cmd_addr:  # a new (or restarted) client: its sequence starts afresh
-            self._cmd_addr = addr
+        if addr != self._cmd_addr or epoch != self._cmd_epoch:  # a new (or restarted) client: its
+            self._cmd_addr = addr                                 # sequence starts afresh
+            self._cmd_epoch = epoch
             self.last_cmd_seq = None
         last = self.last_cmd_seq
         if last is not None and not wire.seq_newer(seq, last):
@@ -354,7 +360,7 @@ class EmulatorServer:
     def info(self) -> dict[str, Any]:
         return {"axes": list(self.axes), "lockstep": self.lockstep, "period_s": self.period_s,
                 "watchdog_ms": self.watchdog_ns / 1e6, "failsafe_current_A": self.failsafe_current_A,
-                "wire_version": wire.WIRE_VERSION}
+                "wire_version": wire.WIRE_VERSION, "epoch": self.epoch}
 
     def _control(self, req: dict[str, Any], addr: tuple[str, int]) -> dict[str, Any]:
         cmd = req.get("cmd")

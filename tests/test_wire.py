@@ -10,7 +10,7 @@ from hal import HalError, wire
 
 
 def _sensor(n=2):
-    w = wire.SensorWriter(n)
+    w = wire.SensorWriter(n, epoch=0xDEADBEEF)
     for k in range(n):
         w.axis(k, -1234 + k, 4095 - k, 17 + k, wire.ST_POSITION_VALID | wire.ST_VALVE_FAILSAFE)
     return bytes(w.head(seq=0xFFFFFFFF, t_ns=123_456_789_012, cmd_echo=42, flags=wire.SF_LOCKSTEP))
@@ -19,18 +19,37 @@ def _sensor(n=2):
 def test_header_layout_is_the_documented_one():
     b = _sensor(2)
     assert b[:2] == b"HT" and b[2] == wire.WIRE_VERSION and b[3] == wire.SENSOR and b[4] == 2
-    assert len(b) == 22 + 2 * 10 == wire.sensor_size(2)
+    assert wire.WIRE_VERSION == 2  # 2: the session epoch (version 1 frames are refused)
+    assert len(b) == 26 + 2 * 10 == wire.sensor_size(2)
     assert struct.unpack_from("<I", b, 6)[0] == 0xFFFFFFFF
     assert struct.unpack_from("<Q", b, 10)[0] == 123_456_789_012
     assert struct.unpack_from("<I", b, 18)[0] == 42
-    assert struct.unpack_from("<iHHH", b, 22) == (-1234, 4095, 17, wire.ST_POSITION_VALID | wire.ST_VALVE_FAILSAFE)
-    assert wire.command_size(2) == 18 + 12 and wire.truth_size(2) == 18 + 128
+    assert struct.unpack_from("<I", b, 22)[0] == 0xDEADBEEF
+    assert struct.unpack_from("<iHHH", b, 26) == (-1234, 4095, 17, wire.ST_POSITION_VALID | wire.ST_VALVE_FAILSAFE)
+    assert wire.command_size(2) == 22 + 12 and wire.truth_size(2) == 18 + 128
+    c = bytes(wire.CommandWriter(1, epoch=7).head(1, 2))
+    assert struct.unpack_from("<I", c, 18)[0] == 7 and len(wire.pack_hello(1, 2, 2, 9)) == 22
+
+
+def test_epochs_are_random_nonzero_u32_and_round_trip():
+    epochs = {wire.new_epoch() for _ in range(50)}
+    assert len(epochs) == 50 and all(0 < e <= wire.U32_MASK for e in epochs)
+    assert wire.decode(_sensor(1)).epoch == 0xDEADBEEF
+    assert wire.decode(bytes(wire.CommandWriter(1, epoch=5).head(1, 2))).epoch == 5
+    assert wire.decode(wire.pack_hello(1, 2, 2, 9)).epoch == 9
+
+
+def test_a_version_1_frame_is_refused_by_its_version():
+    v1 = struct.pack("<HBBBBIQI", wire.MAGIC, 1, wire.SENSOR, 1, 0, 1, 2, 3) + bytes(10)  # old 22 + 10 layout
+    with pytest.raises(wire.WireVersionError, match="wire version 1 .this end speaks 2"):
+        wire.validate(v1)
 
 
 def test_sensor_round_trip():
     f = wire.decode(_sensor(3))
     assert isinstance(f, wire.SensorFrame)
-    assert (f.seq, f.t_ns, f.cmd_echo, f.flags) == (0xFFFFFFFF, 123_456_789_012, 42, wire.SF_LOCKSTEP)
+    assert (f.seq, f.t_ns, f.cmd_echo, f.flags, f.epoch) == (0xFFFFFFFF, 123_456_789_012, 42, wire.SF_LOCKSTEP,
+                                                          0xDEADBEEF)
     assert [(a.position_counts, a.p_head_counts, a.p_rod_counts) for a in f.axes] == [
         (-1234, 4095, 17), (-1233, 4094, 18), (-1232, 4093, 19)]
     assert wire.Status(f.axes[0].status) == wire.Status.POSITION_VALID | wire.Status.VALVE_FAILSAFE
@@ -65,7 +84,7 @@ def test_truth_hello_control_round_trip():
     assert isinstance(f, wire.TruthFrame) and f.seq == 5
     assert (f.axes[0].position_m, f.axes[0].friction_N, f.axes[0].spool, f.axes[0].current_A) == (0.1, 150.0, -0.5, 0.01)
     h = wire.decode(wire.pack_hello(3, 4, 2))
-    assert h == wire.HelloFrame(3, 4, 2)
+    assert h == wire.HelloFrame(3, 4, 2, 0)
     c = wire.decode(wire.pack_control({"id": 1, "cmd": "fault", "kind": "spikes"}))
     assert isinstance(c, wire.ControlMessage) and not c.reply and c.body["kind"] == "spikes"
     assert wire.decode(wire.pack_control({"ok": True}, reply=True)).reply
@@ -76,7 +95,8 @@ def test_truth_hello_control_round_trip():
     (lambda b: b[:-1], wire.WireTruncatedError),
     (lambda b: b + b"\0", wire.WireTruncatedError),
     (lambda b: b"XX" + b[2:], wire.WireMagicError),
-    (lambda b: b[:2] + bytes([2]) + b[3:], wire.WireVersionError),
+    (lambda b: b[:2] + bytes([1]) + b[3:], wire.WireVersionError),
+    (lambda b: b[:2] + bytes([3]) + b[3:], wire.WireVersionError),
     (lambda b: b[:3] + bytes([99]) + b[4:], wire.WireTypeError),
     (lambda b: b[:4] + bytes([0]) + b[5:], wire.WireAxisCountError),
     (lambda b: b[:4] + bytes([17]) + b[5:], wire.WireAxisCountError),

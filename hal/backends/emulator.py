@@ -79,7 +79,13 @@ class EmulatorBackend(hal.HalBackend):
         self._sock: socket.socket | None = None
         self._samples = tuple(SensorSample(axis=ax) for ax in self.axes)
         self._truth: tuple[TruthSample, ...] | None = None
-        self._cw = wire.CommandWriter(n)
+        #: Our session epoch, in every COMMAND and HELLO (hal/wire.py).
+        self.epoch = wire.new_epoch()
+        #: The emulator's session epoch (from ``info`` and every SENSOR frame); a new one means the
+        #: emulator restarted: see ``_peer_restarted``.
+        self.peer_epoch: int | None = None
+        self._restart_text = ""  # set when a restart was seen, raised once by the next read()
+        self._cw = wire.CommandWriter(n, self.epoch)
         self._sensor_size = wire.sensor_size(n)
         # Two receive buffers: the newest SENSOR frame is kept in ``_best``, the socket reads into ``_rx``.
         self._rx = bytearray(wire.MAX_DATAGRAM)
@@ -91,7 +97,7 @@ class EmulatorBackend(hal.HalBackend):
         self._last_rx_s = 0.0
         self._replies: dict[int, dict[str, Any]] = {}
         self._ids = itertools.count(1)
-        self.counters = {"rx_bad": 0, "rx_stale": 0, "frames": 0, "lockstep_timeouts": 0}
+        self.counters = {"rx_bad": 0, "rx_stale": 0, "frames": 0, "lockstep_timeouts": 0, "peer_restarts": 0}
         self.remote_info: dict[str, Any] = {}
         #: Raw ``hal.wire`` ST_* bits of each axis in the newest decoded frame (stuck, supply lost, ...).
         self.status_bits = [0] * n
@@ -131,8 +137,11 @@ class EmulatorBackend(hal.HalBackend):
             info = self._control("info")
         except HalLinkError as err:
             self._drop_socket()
-            raise HalOpenError(f"emulator backend: no emulator at {self.host}:{self.port} ({err})") from None
+            raise HalOpenError(f"emulator backend: no emulator speaking wire version {wire.WIRE_VERSION} at "
+                               f"{self.host}:{self.port} ({err})") from None
         self.remote_info = info
+        epoch = info.get("epoch")
+        self.peer_epoch = epoch if isinstance(epoch, int) else None
         problems = []
         if list(info.get("axes", [])) != list(self.axes):
             problems.append(f"emulator axes {info.get('axes')} != configured {list(self.axes)}")
@@ -144,7 +153,7 @@ class EmulatorBackend(hal.HalBackend):
             self._drop_socket()
             raise HalOpenError("emulator backend: " + "; ".join(problems))
         # HELLO: become the emulator's peer and get the frame of the present instant.
-        s.send(wire.pack_hello(0, time.monotonic_ns(), len(self.axes)))
+        s.send(wire.pack_hello(0, time.monotonic_ns(), len(self.axes), self.epoch))
         try:
             self._wait(lambda: self._have_best, "first SENSOR frame")
         except HalLinkError as err:
@@ -182,8 +191,11 @@ class EmulatorBackend(hal.HalBackend):
                 if n != self._sensor_size:
                     self.counters["rx_bad"] += 1  # another axis count
                     continue
-                seq = wire.SENSOR_HEAD.unpack_from(rx, 0)[5]
-                if self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
+                head = wire.SENSOR_HEAD.unpack_from(rx, 0)
+                seq = head[5]
+                if head[wire.SENSOR_EPOCH] != self.peer_epoch:
+                    self._peer_restarted(head[wire.SENSOR_EPOCH])
+                elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
                     self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
                     continue
                 self._last_seq = seq
@@ -207,12 +219,26 @@ class EmulatorBackend(hal.HalBackend):
             else:
                 self.counters["rx_bad"] += 1
 
+    def _peer_restarted(self, epoch: int) -> None:
+        """A SENSOR frame of another session: the emulator restarted (or another one took the port).
+        Its sequence starts afresh, so sequence tracking restarts with this frame (before, every new
+        frame was dropped as older than the dead emulator's last one, for as long as that one had
+        run). The next ``read()`` raises ``HalLinkError`` once: its plant state and valve watchdog
+        started over behind the loop's back, so the loop faults (hal_link_lost) even if the restart
+        was quicker than the link time-out; a ``reset`` then finds fresh samples."""
+        if self.peer_epoch is not None:
+            self.counters["peer_restarts"] += 1
+            self._restart_text = (f"emulator at {self.host}:{self.port} restarted (session 0x{self.peer_epoch:08x} "
+                                  f"-> 0x{epoch:08x}): its plant and valve watchdog started afresh")
+        self.peer_epoch = epoch
+        self._last_seq = None
+
     def _decode_best(self) -> None:
         if not self._have_best:
             return
         self._have_best = False
         buf = self._best
-        _, _, _, _, flags, seq, t_ns, echo = wire.SENSOR_HEAD.unpack_from(buf, 0)
+        _, _, _, _, flags, seq, t_ns, echo, _epoch = wire.SENSOR_HEAD.unpack_from(buf, 0)
         self._last_echo = echo
         t_s = t_ns * 1e-9
         status = self.status_bits
@@ -285,6 +311,9 @@ class EmulatorBackend(hal.HalBackend):
     def read(self) -> Sequence[SensorSample]:
         self._require_open()
         self._drain()
+        if self._restart_text:
+            text, self._restart_text = self._restart_text, ""
+            raise HalLinkError(text)
         if self._have_best:
             self._decode_best()
         elif not self.lockstep and time.monotonic() - self._last_rx_s > self.timeout_s:
