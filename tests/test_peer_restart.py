@@ -56,7 +56,9 @@ def test_hil_emulator_killed_and_restarted_on_the_same_port_reset_brings_the_axe
             emu.proc.kill()
             st = _wait_state(d, "FAULT", 3.0)
             assert {f["code"] for f in st["faults"]} <= {"hal_link_lost", "sensor_stale"}
-            assert not d.request("reset")["ok"]  # nobody there: refused, link still down
+            time.sleep(0.3)  # past the 100 ms link time-out: the backend has declared the link lost
+            r = d.request("reset")
+            assert not r["ok"], r  # nobody there: refused, link still down
             with started(_same_port_args(emu.args, emu.port), 15.0, 3.0) as (_proc, info):
                 assert info["port"] == emu.port and info["wire_version"] == wire.WIRE_VERSION
                 t_up = time.monotonic()
@@ -132,3 +134,62 @@ def test_a_new_epoch_without_a_link_time_out_still_faults_once(tmp_path):
     finally:
         b.close()
         peer.close()
+
+
+# -- the CAN path: a device's boot-up message -----------------------------------------------------------
+def _wait(pred, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, f"no {what} within {timeout_s} s"
+        time.sleep(0.002)
+
+
+@pytest.mark.parametrize("role", ["position", "valve"])
+def test_can_device_reboot_is_configured_again_and_reset_brings_the_axes_back(role):
+    """A device reboots (NMT reset node: boot-up 0x700 + id, data 0x00, its configuration gone): the
+    axis faults; the backend configures the device again from the tick; then ``reset``, ``enable``
+    and a move work. The daemon loop runs in lockstep with the CAN face on a virtual bus."""
+    from daemon.config import load_config
+    from daemon.runtime.api import TargetRequest
+    from daemon.runtime.daemon import Daemon
+    from daemon.runtime.events import TickEvent
+    from hal.canopen import protocol as P
+    from plant_emulator.can_face.harness import InProcessCan
+
+    cfg = load_config()
+    with InProcessCan(["x", "y"], lockstep=True, seed=3) as rig:
+        b = rig.backend()
+        d = Daemon(cfg, b)
+        d.open()
+        d.start_loop()
+        try:
+            _wait(lambda: d.loop.states()[0].name == "DISABLED" and d.loop.states()[1].name == "DISABLED", 5.0,
+                  "DISABLED")
+            assert d.command("enable")["ok"]
+            node_id = rig.call(lambda f: f.device("x", role).node_id)
+            rig.call(lambda f: f.device("x", role).on_nmt(P.NMT_RESET_NODE, f._clock()))
+            _wait(lambda: d.status()["state"] == "FAULT", 5.0, "FAULT after the reboot")
+            faults = {f["axis"]: f for f in d.active_faults()}
+            assert faults["x"]["code"] == "hal_device" and f"node {node_id}): rebooted" in faults["x"]["message"], faults
+
+            def reset_ok() -> bool:
+                return d.command("reset")["ok"]
+
+            _wait(reset_ok, 5.0, "reset accepted")  # refused until the device is configured again
+            assert b.counters["device_restarts"] == 1 and b.counters["device_reconfigured"] == 1
+            assert b.status()["reconfiguring"] == []
+            assert d.status()["faults"] == [] and d.command("enable")["ok"]
+            r = d.submit_target(TargetRequest("after-reboot", {"x": 0.17, "y": 0.12}))
+            assert r.accepted, r.reason
+
+            def in_position() -> bool:
+                recs, _, _ = d.loop.events.drain(0)
+                return any(rec[0] == TickEvent.IN_POSITION for rec in recs)
+
+            try:
+                _wait(in_position, 10.0, "in position after the reboot")
+            except AssertionError as err:
+                raise AssertionError(f"{err}: {d.status()}; backend {b.status()}") from None
+            assert abs(d.status()["axes"]["x"]["position_m"] - 0.17) < 5e-4
+        finally:
+            d.stop_loop()

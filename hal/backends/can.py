@@ -33,7 +33,11 @@ Faults. A device fault (heartbeat lost, NMT state, EMCY, stale TPDO, malformed f
 fault state or not ACTIVE in time) sets ``device_fault`` of its axis to a fixed text, a burst of CAN
 error frames (``bus_error_limit`` within ``bad_frame_window_ms``) that of every axis; a new fault
 is also delivered as a new sample (``seq`` + 1) so a reader that judges only fresh samples sees it.
-Bus-off, a silent bus (real time: no frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device
+A device that reboots (its boot-up message, 0x700 + id with 0x00) faults its axis ("rebooted") and
+is configured again from the tick, one SDO request per ``read()`` (``hal/canopen/reconfigure.py``:
+the start-up plan again, and the values read at start-up must read the same, else it stays
+faulted); then NMT start and fresh supervision, after which a ``reset`` brings the axis back.
+``counters``: ``device_restarts``, ``device_reconfigured``. Bus-off, a silent bus (real time: no frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device
 answered within ``lockstep_timeout_ms``) and failing transmissions raise ``HalLinkError``. Bounds: see
 ``hal/canopen/supervision.py``.
 """
@@ -52,6 +56,7 @@ import can
 import hal
 from hal.calibration import AxisCalibration
 from hal.canopen import cia408, pdo, startup
+from hal.canopen.reconfigure import Reconfigure, start_frame
 from hal.canopen import options as canopts
 from hal.canopen import protocol as P
 from hal.canopen.cia408 import ValveState
@@ -147,7 +152,12 @@ class CanBackend(hal.HalBackend):
         self._silent_s = o.bus_silent_ms * 1e-3
         self.startup_results: dict[str, dict[str, int | float]] = {}
         self.counters = {"frames": 0, "foreign": 0, "bad": 0, "error_frames": 0, "send_failures": 0,
-                         "syncs": 0, "lockstep_timeouts": 0, "remote": 0}
+                         "syncs": 0, "lockstep_timeouts": 0, "remote": 0, "device_restarts": 0,
+                         "device_reconfigured": 0}
+        # A device that reboots while we run is configured again from the tick (hal/canopen/reconfigure.py).
+        self._plans: list[list[startup.SdoStep]] = [[] for _ in self.devices]
+        self._reconfig: list[Reconfigure | None] = [None] * len(self.devices)
+        self._reconfiguring = 0
 
     # -- construction helpers ----------------------------------------------------------------------
     def _unit_Pa(self, axis: str) -> float:
@@ -209,6 +219,7 @@ class CanBackend(hal.HalBackend):
             startup.check_identity(d, results)
             self._check_device(d, results)
             self.startup_results[d.label] = results
+            self._plans[i] = steps
         for d in self.devices:
             self._nmt(P.NMT_START, d.node_id)
         self._running = True
@@ -354,7 +365,10 @@ class CanBackend(hal.HalBackend):
             if len(data) != 1:
                 self._bad(i, now)
                 return
-            self.watches[i].on_heartbeat(data[0] & 0x7F, now, self._running)
+            state = data[0] & 0x7F
+            self.watches[i].on_heartbeat(state, now, self._running)
+            if state == P.STATE_BOOTUP and self._running:
+                self._on_bootup(i)
         elif kind == _K_EMCY:
             if len(data) != 8:
                 self._bad(i, now)
@@ -362,6 +376,10 @@ class CanBackend(hal.HalBackend):
             code, register, _ = _EMCY.unpack_from(data)
             self.watches[i].on_emcy(code, register)
         else:
+            job = self._reconfig[i]
+            if job is not None:
+                job.on_response(data)
+                return
             sdo = self._sdo.get(self.devices[i].node_id)
             if sdo is not None and not self._running_tick:
                 sdo.on_response(msg.arbitration_id, data, msg.timestamp)
@@ -439,6 +457,40 @@ class CanBackend(hal.HalBackend):
         self.valve_actual[k] = actual
         self.watches[i].on_pdo(self.sync_index, now)
 
+    # -- a device rebooted ---------------------------------------------------------------------------
+    def _on_bootup(self, i: int) -> None:
+        """Boot-up message of device ``i`` while the tick runs: it restarted and lost its configuration.
+        Its watch latched the fault ("rebooted"), so its axis faults; configure it again from the
+        tick (``_step_reconfig``) so that a ``reset`` can bring the axis back."""
+        d = self.devices[i]
+        self.counters["device_restarts"] += 1
+        if self._reconfig[i] is None:
+            self._reconfiguring += 1
+        self._reconfig[i] = Reconfigure(d.label, d.node_id, self._plans[i], self.startup_results.get(d.label, {}),
+                                        self.cfg.options.sdo_timeout_ms * 1e-3)
+
+    def _step_reconfig(self, now: float) -> None:
+        for i, job in enumerate(self._reconfig):
+            if job is None:
+                continue
+            req = job.step(now)
+            if req is not None:
+                self._send(can.Message(arbitration_id=P.SDO_RX_BASE + job.node_id, data=req, is_extended_id=False))
+            elif job.done:
+                self._send(can.Message(arbitration_id=P.NMT_COB_ID, data=start_frame(job.node_id),
+                                       is_extended_id=False))
+                w = self.watches[i]
+                w.reset(now)  # supervision afresh, the latched "rebooted" with it
+                w.rx_sync = self.sync_index  # its TPDOs are due from the next SYNC on, not since open()
+                self._reconfig[i] = None
+                self._reconfiguring -= 1
+                self.counters["device_reconfigured"] += 1
+            elif job.failed:
+                # Stays faulted with the reason; the next boot-up message tries again.
+                self.watches[i].nmt_bad = f"{job.label}: rebooted; configuring it again failed: {job.error}"
+                self._reconfig[i] = None
+                self._reconfiguring -= 1
+
     # -- the tick ----------------------------------------------------------------------------------
     def _now(self) -> float:
         return self._sync_t_s if self.lockstep else time.monotonic()
@@ -446,6 +498,8 @@ class CanBackend(hal.HalBackend):
     def read(self) -> Sequence[SensorSample]:
         self._require_open()
         self._drain()
+        if self._reconfiguring:
+            self._step_reconfig(time.monotonic())
         self._supervise(time.monotonic())
         return self._samples
 
@@ -603,6 +657,7 @@ class CanBackend(hal.HalBackend):
     # -- diagnostics (off the tick) -----------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         return {"sync_index": self.sync_index, "counters": dict(self.counters),
+                "reconfiguring": [j.label for j in self._reconfig if j is not None],
                 "devices": [w.describe() for w in self.watches],
                 "valves": [{"axis": ax, "statusword": f"0x{self.valve_statusword[k]:04X}",
                             "state": getattr(cia408.state_of(self.valve_statusword[k]), "name", "?"),

@@ -87,7 +87,8 @@ class DeviceWatch:
         lab = spec.label
         self.TEXT_HB_LOST = f"{lab}: heartbeat lost (none for {hb_timeout_s * 1e3:.0f} ms)"
         self.TEXT_NMT = f"{lab}: left OPERATIONAL (NMT state in its heartbeat)"
-        self.TEXT_BOOTUP = f"{lab}: rebooted (boot-up message; its configuration is lost)"
+        self.TEXT_BOOTUP = (f"{lab}: rebooted (boot-up message; its configuration is lost): the backend "
+                            "configures it again (hal/canopen/reconfigure.py), then reset the axis")
         if spec.sync_every:
             self.TEXT_STALE = f"{lab}: TPDO 0x{spec.tpdo_cob_id:03X} missing for {self.max_gap} SYNC cycles"
         else:
@@ -134,7 +135,9 @@ class DeviceWatch:
             self.op_seen = True
         if running and (self.op_seen or state == P.STATE_BOOTUP):
             if state == P.STATE_BOOTUP:
-                self.nmt_bad = self.TEXT_BOOTUP  # latched: a rebooted device has lost its configuration
+                # Latched: a rebooted device has lost its configuration. Cleared by ``reset()`` once the
+                # backend has configured it again (CanBackend._step_reconfig), never by its heartbeats.
+                self.nmt_bad = self.TEXT_BOOTUP
             elif state != P.STATE_OPERATIONAL and not self.nmt_bad:
                 self.nmt_bad = self.TEXT_NMT
             elif state == P.STATE_OPERATIONAL and self.nmt_bad is self.TEXT_NMT:
