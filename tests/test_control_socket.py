@@ -119,6 +119,7 @@ def test_a_long_line_is_refused_after_reading_at_most_64_KiB_plus_one(server):
     assert json.loads(reply) == {"ok": False, "error": f"request larger than {MAX_REQUEST_BYTES} bytes; "
                                                       "connection closed"}
     assert srv.counters["refused_too_long"] == 1 and h.calls == []
+    assert srv.counters["bytes_in"] <= MAX_REQUEST_BYTES + 1  # the server's own count, not the kernel's buffers
     s.close()
     # A line of exactly the limit, newline included, is still a request (not JSON here: its own error).
     s = _connect(srv.path)

@@ -102,7 +102,8 @@ class ControlServer:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._bound = False  # we created the path: only then do we remove it on close
-        self.counters = {"accepted": 0, "refused_full": 0, "refused_too_long": 0, "timed_out": 0, "requests": 0}
+        self.counters = {"accepted": 0, "refused_full": 0, "refused_too_long": 0, "timed_out": 0, "requests": 0,
+                         "bytes_in": 0}
 
     def start(self) -> None:
         """Bind and serve. The caller holds the instance lock of this path
@@ -184,6 +185,7 @@ class ControlServer:
         if not chunk:
             self._drop(conn)  # the client closed (a request without its newline is not answered)
             return
+        self.counters["bytes_in"] += len(chunk)
         conn.inbuf += chunk
         self._take_request(conn)
 
