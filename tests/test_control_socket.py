@@ -124,7 +124,7 @@ def test_a_long_line_is_refused_after_reading_at_most_64_KiB_plus_one(server):
     # A line of exactly the limit, newline included, is still a request (not JSON here: its own error).
     s = _connect(srv.path)
     s.sendall(b" " * (MAX_REQUEST_BYTES - 1) + b"\n")
-    assert "not JSON" in json.loads(_read_line(s))["error"]
+    assert "not valid JSON" in json.loads(_read_line(s))["error"]
     s.close()
 
 
