@@ -7,10 +7,13 @@ STAMP  := $(VENV)/.installed
 .PHONY: all test demo compare bench soak clean venv
 all: test
 
-$(STAMP): pyproject.toml
+# -c constraints.txt: the versions the tests ran against (also for the machine install, README).
+# setuptools first: the editable install builds without isolation (no second download of it).
+$(STAMP): pyproject.toml setup.py constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt setuptools
+	$(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,plots]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -19,6 +22,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 # The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py).
+# The [plots] extra (matplotlib) is in the venv's install above: demo and compare draw their PNGs.
 demo: $(STAMP)
 	$(BIN)/python -m daemon.demo.run --out demo-out
 

@@ -120,6 +120,9 @@ def soak(opts: BenchOptions) -> dict:
             assert d.request("enable")["ok"]
             time.sleep(1.0)
             rss_start = _rss_kib(d.pid)
+            from daemon.progress import TaskProgress
+
+            bar = TaskProgress(f"soak {seconds:.0f} s", seconds, "s")  # a bar on a terminal only
             t0 = time.monotonic()
             sent = refused = 0
             k = 0
@@ -128,12 +131,14 @@ def soak(opts: BenchOptions) -> dict:
                 sent += 1
                 refused += not r["ok"]
                 k += 1
+                bar.update(min(seconds, time.monotonic() - t0), f"{sent} moves, {refused} refused")
                 next_t = t0 + k * 1.0
                 time.sleep(max(0.0, next_t - time.monotonic()))
                 if k % 60 == 0 and not opts.as_json:
                     st = d.request("status")
                     print(f"  {k:4d} s: {st['state']}, RSS {_rss_kib(d.pid)} KiB, overruns {st['loop']['overruns']}",
                           flush=True)
+            bar.done()
             time.sleep(1.0)
             st = d.request("status")
             rss_end = _rss_kib(d.pid)

@@ -8,7 +8,6 @@ are (field path, reason) pairs, which ``hydrotrack check-config`` prints one per
 
 from __future__ import annotations
 
-import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -16,18 +15,19 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from daemon import config_locate
 from daemon.control.controllers import ControllerKind
 from daemon.net.config import TargetPolicy, ZenohConfig
 
 
 def config_dir() -> Path:
-    """The repository's ``config/`` (editable install), or ``$HYDROTRACK_CONFIG_DIR``."""
-    env = os.environ.get("HYDROTRACK_CONFIG_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "config"
+    """The packaged config directory (``config/``), or ``$HYDROTRACK_CONFIG_DIR``."""
+    return config_locate.data_dir()
 
 
 def default_config_path() -> Path:
-    return config_dir() / "hydrotrack.toml"
+    """The packaged default config (not the lookup order: that is ``config_locate.locate_config``)."""
+    return config_locate.packaged_config_path()
 
 
 class _Strict(BaseModel):
@@ -368,8 +368,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]
 
 
 def load_config(path: Path | str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> DaemonConfig:
-    """Load and validate ``path`` (default: ``config/hydrotrack.toml``), then ``overrides``."""
-    p = Path(path) if path is not None else default_config_path()
+    """Load and validate ``path`` (default: the first of ``$HYDROTRACK_CONFIG``,
+    /etc/hydrotrack/hydrotrack.toml, the packaged default; see daemon/config_locate.py), then ``overrides``."""
+    p = Path(path) if path is not None else config_locate.locate_config().path
     try:
         with p.open("rb") as f:
             data = tomllib.load(f)

@@ -1,7 +1,14 @@
-"""``hydrotrack-emulator``: for now, load and validate the plant parameters and print them.
+"""``hydrotrack-emulator``: the plant emulator's command line.
 
-    hydrotrack-emulator [--config plant.toml] [--plant-set friction.coulomb_N=180 ...] --print-params
-    hydrotrack-emulator --bench 10     # real-time factor of one axis (a figure, not a test)
+    hydrotrack-emulator [serve] [options]          the emulator process, UDP face (the default)
+    hydrotrack-emulator can [serve|fault|clear|status] ...    the CANopen face
+    hydrotrack-emulator fault|clear|status --port P ...       talk to a running UDP emulator
+    hydrotrack-emulator params [--config F] [--plant-set K=V ...]   (also: --print-params)
+    hydrotrack-emulator bench SECONDS                          (also: --bench SECONDS)
+
+Each sub-command parses its own options (``hydrotrack-emulator fault --help``); this parser lists
+them. The old spellings stay: options with no sub-command serve (as the experiments start it), and
+``--print-params`` / ``--bench SECONDS`` do what ``params`` / ``bench`` do.
 """
 
 from __future__ import annotations
@@ -12,14 +19,81 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from plant_emulator.cli_args import EXIT_OK, EXIT_USAGE, PLANT_CONFIG_HELP, PLANT_SET_HELP
 from plant_emulator.params import load_plant_params_or_report
+
+SUBCOMMANDS = {
+    "serve": "run the emulator process, UDP face (hal.wire); the default when no sub-command is given",
+    "can": "run the emulator with a CANopen face (socketcand or a python-can bus); can fault|clear|status",
+    "fault": "inject a fault into a running UDP emulator (stuck, spikes, delay, loss, supply-loss, ...)",
+    "clear": "clear injected faults of a running UDP emulator",
+    "status": "a running UDP emulator's state as JSON",
+    "params": "validate the plant parameters and print them as JSON (also: --print-params)",
+    "bench": "real-time factor of one axis: simulated seconds per wall second (also: --bench SECONDS)",
+}
+
+EPILOG = """\
+examples:
+  hydrotrack-emulator --port 0 --lockstep             # serve, an ephemeral port (printed)
+  hydrotrack-emulator fault --port 47100 stuck --axis x
+  hydrotrack-emulator can --port 29536
+  hydrotrack-emulator params --plant-set friction.coulomb_N=180
+  hydrotrack-emulator completion bash > /etc/bash_completion.d/hydrotrack-emulator
+
+exit codes (as every hydrotrack command):
+  0 done; 1 failed; 2 usage (bad option, invalid plant config); 3 no emulator answered"""
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("hydrotrack")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _add_plant(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--config", type=Path, default=None, metavar="FILE", help=PLANT_CONFIG_HELP)
+    ap.add_argument("--plant-set", action="extend", nargs="+", default=[], metavar="KEY=VALUE", help=PLANT_SET_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="hydrotrack plant emulator")
-    ap.add_argument("--config", type=Path, default=None, help="plant TOML (default: config/plant.toml)")
-    ap.add_argument("--plant-set", action="extend", nargs="+", default=[], metavar="KEY=VALUE",
-                    help="override a parameter by dotted path, e.g. friction.coulomb_N=180")
+    """The top-level parser: the sub-commands for --help and completion; each parses its own options."""
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="hydrotrack plant emulator: the "
+                                 "two-axis electrohydraulic machine in a process, for the daemon's HAL",
+                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"hydrotrack-emulator {version()}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name, text in SUBCOMMANDS.items():
+        sub.add_parser(name, help=text, add_help=False)
+    c = sub.add_parser("completion", help="print a shell completion script (bash, zsh, tcsh)")
+    c.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
+    return ap
+
+
+def build_params_parser(prog: str = "hydrotrack-emulator params") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description=SUBCOMMANDS["params"],
+                                 epilog="example:\n  hydrotrack-emulator params --plant-set friction.coulomb_N=180",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_plant(ap)
+    return ap
+
+
+def build_bench_parser(prog: str = "hydrotrack-emulator bench") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description=SUBCOMMANDS["bench"] + " (a figure, not a test)",
+                                 epilog="example:\n  hydrotrack-emulator bench 10",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("seconds", type=float, metavar="SECONDS", help="simulated time to step one axis, s")
+    _add_plant(ap)
+    return ap
+
+
+def build_legacy_parser() -> argparse.ArgumentParser:
+    """``--print-params`` / ``--bench SECONDS``: the spellings before the sub-commands."""
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="(old spelling of params and bench)")
+    _add_plant(ap)
     ap.add_argument("--print-params", action="store_true", help="print the validated parameters as JSON")
     ap.add_argument("--bench", type=float, default=None, metavar="SECONDS",
                     help="step one axis for SECONDS of simulated time and print the real-time factor")
@@ -42,25 +116,57 @@ def bench(params, sim_s: float) -> float:
     return n * params.sensors.sample_period_s / (time.perf_counter() - t0)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``--print-params`` and ``--bench`` are handled here; everything else runs the emulator
-    process (``plant_emulator.server``: serve, fault, clear, status)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--print-params" not in argv and "--bench" not in argv:
-        from plant_emulator.server import main as server_main
-
-        return server_main(argv)
-    args = build_parser().parse_args(argv)
-    params = load_plant_params_or_report(args.config, args.plant_set)
+def _params_and_bench(config, plant_set, print_params: bool, bench_s: float | None) -> int:
+    params = load_plant_params_or_report(config, plant_set)
     if params is None:
-        return 2
-    if args.print_params:
+        return EXIT_USAGE
+    if print_params:
         print(json.dumps(params.model_dump(mode="json"), indent=2))
-    if args.bench is not None:
-        rtf = bench(params, args.bench)
+    if bench_s is not None:
+        rtf = bench(params, bench_s)
         print(f"real-time factor, one axis, {params.integration.substeps_per_sample} RK4 sub-steps: "
               f"{rtf:.1f} simulated s per wall s")
-    return 0
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # `hydrotrack-emulator params | head`: the reader left; not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    head = argv[0] if argv else None
+    if head in ("-h", "--help", "--version") or not argv:
+        if not argv:  # no arguments: serve with the defaults, as before
+            from plant_emulator.server import main as server_main
+
+            return server_main(argv)
+        build_parser().parse_args(argv)  # prints and exits
+        return EXIT_OK
+    if head == "completion":
+        import shtab
+
+        args = build_parser().parse_args(argv)
+        print(shtab.complete(build_parser(), shell=args.shell))
+        return EXIT_OK
+    if head == "params":
+        a = build_params_parser().parse_args(argv[1:])
+        return _params_and_bench(a.config, a.plant_set, True, None)
+    if head == "bench":
+        a = build_bench_parser().parse_args(argv[1:])
+        return _params_and_bench(a.config, a.plant_set, False, a.seconds)
+    if "--print-params" in argv or any(x == "--bench" or x.startswith("--bench=") for x in argv):
+        a = build_legacy_parser().parse_args(argv)
+        return _params_and_bench(a.config, a.plant_set, a.print_params, a.bench)
+    from plant_emulator.server import main as server_main  # serve, can, fault, clear, status
+
+    return server_main(argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

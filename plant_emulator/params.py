@@ -172,11 +172,22 @@ class PlantParams(_Section):
         return self
 
 
+def packaged_data_dir() -> Path:
+    """The packaged ``config/`` directory (the package ``hydrotrack_config``, see setup.py), found the
+    same way in a checkout, an editable install and a wheel. The emulator has its own few lines for
+    this rather than the daemon's ``daemon.config_locate``: the emulator never imports the daemon."""
+    import importlib.resources
+
+    try:
+        return Path(str(importlib.resources.files("hydrotrack_config")))
+    except ModuleNotFoundError:  # a bare checkout on PYTHONPATH, never installed
+        return Path(__file__).resolve().parents[1] / "config"
+
+
 def default_plant_config_path() -> Path:
-    """``$HYDROTRACK_CONFIG_DIR/plant.toml`` if set, else the repository's ``config/plant.toml``."""
+    """``$HYDROTRACK_CONFIG_DIR/plant.toml`` if set, else the packaged ``plant.toml``."""
     env = os.environ.get(CONFIG_DIR_ENV)
-    base = Path(env) if env else Path(__file__).resolve().parents[1] / "config"
-    return base / PLANT_CONFIG_NAME
+    return (Path(env) if env else packaged_data_dir()) / PLANT_CONFIG_NAME
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:

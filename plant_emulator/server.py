@@ -43,7 +43,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal import wire
-from plant_emulator.cli_args import add_plant_args
+from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.faults import AXIS_KINDS, KINDS, FaultError, FaultState
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantParams, load_plant_params_or_report
@@ -477,39 +477,55 @@ def _hostport(text: str) -> tuple[str, int]:
 
 
 def build_serve_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="hydrotrack plant emulator process")
-    add_plant_args(ap, "advance one period per COMMAND")
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT, help="UDP port (0: ephemeral, printed)")
-    ap.add_argument("--watchdog-ms", type=float, default=DEFAULT_WATCHDOG_MS)
-    ap.add_argument("--failsafe-current-mA", type=float, default=0.0)
-    ap.add_argument("--rt-priority", type=int, default=70,
-                    help="SCHED_FIFO priority for the real-time mode, best effort (0: do not ask)")
-    ap.add_argument("--peer", type=_hostport, default=None, help="send SENSOR frames here from the start")
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator serve", description="the plant emulator process, "
+                                 "UDP face (hal.wire): real time on its own 1 ms clock, or --lockstep",
+                                 epilog="example:\n  hydrotrack-emulator serve --port 0 --lockstep --axes x,y",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_plant_args(ap, "advance one period per COMMAND (no clock of its own)")
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
+                    help=f"UDP port (0: ephemeral, printed; default {DEFAULT_PORT})")
+    ap.add_argument("--watchdog-ms", type=float, default=DEFAULT_WATCHDOG_MS, metavar="MS",
+                    help=f"valve-amplifier watchdog: fail-safe after this long without a COMMAND, ms "
+                         f"(default {DEFAULT_WATCHDOG_MS:g})")
+    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
+                    help="current of the valve's fail-safe spool position, mA (default 0)")
+    ap.add_argument("--rt-priority", type=int, default=70, metavar="N",
+                    help="SCHED_FIFO priority for the real-time mode, best effort (0: do not ask; default 70)")
+    ap.add_argument("--peer", type=_hostport, default=None, metavar="HOST:PORT",
+                    help="send SENSOR frames here from the start")
     return ap
 
 
 def build_fault_parser(prog: str = "hydrotrack-emulator fault") -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=prog, description="inject a fault into a running emulator")
-    ap.add_argument("kind", choices=[k.replace("_", "-") for k in KINDS] + list(KINDS) + ["clear"])
+    ap = argparse.ArgumentParser(prog=prog, description="inject a fault into a running emulator (UDP face)",
+                                 epilog="examples:\n  hydrotrack-emulator fault --port 47100 stuck --axis x\n"
+                                        "  hydrotrack-emulator fault --port 47100 delay --ms 5",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("kind", choices=[k.replace("_", "-") for k in KINDS] + list(KINDS) + ["clear"],
+                    help="the fault (or clear)")
     _client_args(ap)
     ap.add_argument("--axis", default=None, help="axis name (default: every axis)")
-    ap.add_argument("--value-counts", type=int, default=None, help="stuck: position to freeze at")
-    ap.add_argument("--amplitude-counts", type=int, default=None, help="spikes: +-N counts")
-    ap.add_argument("--probability", type=float, default=None, help="spikes: per-sample probability")
+    ap.add_argument("--value-counts", type=int, default=None, metavar="COUNTS",
+                    help="stuck: position to freeze at, sensor counts")
+    ap.add_argument("--amplitude-counts", type=int, default=None, metavar="COUNTS", help="spikes: +-N counts")
+    ap.add_argument("--probability", type=float, default=None, metavar="P",
+                    help="spikes: per-sample probability, 0..1")
     ap.add_argument("--which", choices=["head", "rod", "both"], default=None, help="open-circuit transducer")
-    ap.add_argument("--pressure-pa", type=float, default=None, help="supply-loss: remaining supply pressure")
-    ap.add_argument("--current-mA", type=float, default=None, help="valve-stuck: frozen current")
-    ap.add_argument("--ms", type=float, default=None, help="delay: one-way delay per direction")
-    ap.add_argument("--fraction", type=float, default=None, help="loss: drop probability")
-    ap.add_argument("--kind", dest="clear_kind", default=None, help="clear: only this kind")
+    ap.add_argument("--pressure-pa", type=float, default=None, metavar="PA",
+                    help="supply-loss: remaining supply pressure, Pa")
+    ap.add_argument("--current-mA", type=float, default=None, metavar="MA", help="valve-stuck: frozen current, mA")
+    ap.add_argument("--ms", type=float, default=None, metavar="MS", help="delay: one-way delay per direction, ms")
+    ap.add_argument("--fraction", type=float, default=None, metavar="F", help="loss: drop probability, 0..1")
+    ap.add_argument("--kind", dest="clear_kind", default=None, metavar="KIND", help="clear: only this kind")
     return ap
 
 
 def _client_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT)
-    ap.add_argument("--timeout-s", type=float, default=1.0)
+    ap.add_argument("--host", default="127.0.0.1", help="the emulator's address (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"its UDP port (default {DEFAULT_PORT})")
+    ap.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
+                    help="how long to wait for the reply, s (default 1)")
 
 
 def _fault_main(argv: Sequence[str], clear: bool = False) -> int:
@@ -534,7 +550,7 @@ def _fault_main(argv: Sequence[str], clear: bool = False) -> int:
             reply = request(args.host, args.port, "fault", args.timeout_s, **fields)
     except ControlError as err:
         print(f"hydrotrack-emulator: {err}", file=sys.stderr)
-        return 1
+        return EXIT_UNREACHABLE
     print(json.dumps(reply.get("faults", reply)))
     return 0
 
@@ -542,14 +558,15 @@ def _fault_main(argv: Sequence[str], clear: bool = False) -> int:
 def _status_main(argv: Sequence[str]) -> int:
     from plant_emulator.control_channel import ControlError, request
 
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator status")
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator status", description="a running emulator's state "
+                                 "(axes, faults, counters) as JSON")
     _client_args(ap)
     args = ap.parse_args(argv)
     try:
         reply = request(args.host, args.port, "status", args.timeout_s)
     except ControlError as err:
         print(f"hydrotrack-emulator: {err}", file=sys.stderr)
-        return 1
+        return EXIT_UNREACHABLE
     print(json.dumps(reply, indent=2))
     return 0
 

@@ -243,7 +243,7 @@ def test_refuses_to_start_outside_the_soft_limits(cfg, tmp_path, capsys):
         CV.run(outside, outside.experiments.convergence, "embedded", quiet=True)
     p = tmp_path / "outside.toml"
     p.write_text('[hal]\nbackend = "embedded"\n[hal.options]\ninitial_position_m = 0.295\n')
-    assert main(["experiment", "observer-online", "--config", str(p), "--quiet", "--no-out"]) == 3
+    assert main(["experiment", "observer-online", "--config", str(p), "--quiet", "--no-out"]) == 1  # exit_codes.FAILED: refused
     err = capsys.readouterr().err
     assert "refused" in err and "295.00 mm, outside its soft limits" in err
 
@@ -347,12 +347,12 @@ EXPERIMENTS = ("quasistatic", "observer-offline", "convergence", "observer-onlin
 def test_every_experiment_refuses_a_faulted_axis_or_one_outside_its_soft_limits(name, tmp_path, capsys):
     faulty = tmp_path / "faulty.toml"
     faulty.write_text(f'[hal]\nbackend = "{_FaultyEmbedded.name}"\n')
-    assert main(["experiment", name, "--config", str(faulty), "--quiet", "--no-out"]) == 3
+    assert main(["experiment", name, "--config", str(faulty), "--quiet", "--no-out"]) == 1  # exit_codes.FAILED: refused
     err = capsys.readouterr().err
     assert f"experiment {name}: refused: axis x is faulted" in err and "device fault" in err
     outside = tmp_path / "outside.toml"
     outside.write_text('[hal]\nbackend = "embedded"\n[hal.options]\ninitial_position_m = 0.004\n')
-    assert main(["experiment", name, "--config", str(outside), "--quiet", "--no-out"]) == 3
+    assert main(["experiment", name, "--config", str(outside), "--quiet", "--no-out"]) == 1  # exit_codes.FAILED: refused
     assert "4.00 mm, outside its soft limits [10.00, 290.00] mm" in capsys.readouterr().err
 
 

@@ -29,7 +29,7 @@ def test_overrides_parse_toml_values_and_bare_words():
 
 def test_ctl_without_a_daemon_is_a_clear_error(tmp_path, capsys):
     rc = main(["ctl", "--socket", str(tmp_path / "none.sock"), "status"])
-    assert rc == 1
+    assert rc == 3  # exit_codes.UNREACHABLE, as over Zenoh
     assert "no daemon at" in capsys.readouterr().err
 
 

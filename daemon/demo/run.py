@@ -28,9 +28,13 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def plot(out: Path, telemetry_csv: Path, targets_json: Path) -> Path:
-    import matplotlib
+def plot(out: Path, telemetry_csv: Path, targets_json: Path) -> Path | None:
+    """The run as a PNG, or None (after one line on stderr) without the ``[plots]`` extra."""
+    from daemon.extras import optional
 
+    matplotlib = optional("matplotlib", "plots", "the demo's plot")
+    if matplotlib is None:
+        return None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
@@ -89,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             rc_daemon = d.stop(15.0)
             (args.out / "daemon.log").write_text("\n".join(d.raw) + "\n")
     png = plot(args.out, telemetry, args.out / "targets.json")
-    print(f"demo: daemon exit {rc_daemon}; wrote {telemetry}, {args.out / 'targets.json'}, {png}, "
+    print(f"demo: daemon exit {rc_daemon}; wrote {telemetry}, {args.out / 'targets.json'}, {png or '(no plot)'}, "
           f"{args.out / 'daemon.log'}", flush=True)
     return vision.returncode or rc_daemon
 

@@ -14,19 +14,31 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from daemon.config import DaemonConfig, load_config
+from daemon.exit_codes import FAILED, UNREACHABLE, USAGE
 
 #: Where the commissioning experiments write when --out is not given (``hydrotrack tune --from`` reads it).
 DEFAULT_OUT = Path("commissioning-out")
-#: Exit status of an experiment that refused to start or stopped on a fault (the message says why).
-EXIT_REFUSED = 3
+#: Exit status of an experiment that refused to start or stopped on a fault (the message says why):
+#: the table's "refused or failed" (daemon/exit_codes.py), as a target the daemon rejects.
+EXIT_REFUSED = FAILED
 
 
 def cmd_experiment_compare(args: argparse.Namespace) -> int:
     from daemon.experiments.compare import compare, format_table, summary, write_outputs
 
+    from daemon.experiments.emulator_process import EmulatorProcessError
+    from daemon.progress import TaskProgress
+    from hal import HalError
+
     cfg = load_config(args.config)
     hal_name = args.hal or cfg.hal.backend
-    runs = compare(cfg, hal_name, args.plant_set)
+    try:
+        with TaskProgress(f"compare: PD and AFC through HAL {hal_name}", None, "") as bar:
+            runs = compare(cfg, hal_name, args.plant_set)
+            bar.done()
+    except (HalError, EmulatorProcessError) as exc:
+        print(f"hydrotrack experiment compare: HAL {hal_name}: {exc}", file=sys.stderr)
+        return UNREACHABLE
     s = summary(runs)
     if args.json:
         print(json.dumps(s, indent=2))
@@ -134,7 +146,7 @@ def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
         settings = experiment_settings(cfg, name, args.axis, args.set)
     except UsageError as exc:
         print(f"hydrotrack experiment {name}: {exc}", file=sys.stderr)
-        return 2
+        return USAGE
     hal_name = args.hal or cfg.hal.backend
     out = None if args.no_out else args.out
     try:
@@ -147,7 +159,7 @@ def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
         return EXIT_REFUSED
     except (HalError, EmulatorProcessError) as exc:
         print(f"hydrotrack experiment {name}: HAL {hal_name}: {exc}", file=sys.stderr)
-        return 2
+        return UNREACHABLE
     if args.json:
         print(dumps(summary))
     else:
@@ -157,26 +169,54 @@ def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
     return 0
 
 
+COMPARE_DESCRIPTION = """\
+The paper's experiment (section VII): the same quintic move ([experiments.compare] of the config)
+under PD and under acceleration feedback (AFC), through the HAL backend; prints the table of RMS
+position and velocity error and lag, and with --out writes each run's CSV and the PNG plots
+(Figs. 16-19; the plots need the [plots] extra)."""
+
+#: An example for each experiment's --help.
+EXAMPLES = {
+    "quasistatic": "hydrotrack experiment quasistatic --axis x --set period_s=20 --out commissioning-out",
+    "observer-offline": "hydrotrack experiment observer-offline --set cycles=4 --json",
+    "convergence": "hydrotrack experiment convergence --axis y --out commissioning-out",
+    "observer-online": "hydrotrack experiment observer-online --hal emulator --no-out",
+    "near-limit": "hydrotrack experiment near-limit --out commissioning-out",
+}
+
+
 def add_experiment_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None],
                            add_plant: Callable[[argparse.ArgumentParser], None]) -> None:
-    e = sub.add_parser("experiment", help="run an experiment through a HAL backend")
-    esub = e.add_subparsers(dest="experiment", required=True)
-    ec = esub.add_parser("compare", help="PD vs acceleration feedback on the same quintic move (paper section VII)")
+    e = sub.add_parser("experiment", help="run an experiment through a HAL backend",
+                       description="The paper's tracking comparison and the commissioning experiments of an axis "
+                                   "(section V), each through a HAL backend, lockstep where it can.",
+                       epilog="examples:\n  hydrotrack experiment compare --json\n"
+                              "  hydrotrack experiment quasistatic --axis x --out commissioning-out\n"
+                              "  hydrotrack tune --from commissioning-out")
+    esub = e.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    ec = esub.add_parser("compare", help="PD vs acceleration feedback on the same quintic move (paper section VII)",
+                         description=COMPARE_DESCRIPTION,
+                         epilog="examples:\n  hydrotrack experiment compare --out demo-out/compare\n"
+                                "  hydrotrack experiment compare --hal can --json")
     add_config(ec)
     add_plant(ec)
-    ec.add_argument("--out", type=Path, default=None, help="write CSVs and PNG plots here")
-    ec.add_argument("--json", action="store_true")
+    ec.add_argument("--out", type=Path, default=None, metavar="DIR", help="write CSVs and PNG plots here")
+    ec.add_argument("--json", action="store_true", help="print the summary as JSON (SI units) on stdout")
     ec.set_defaults(func=cmd_experiment_compare)
     for name, spec in SPECS.items():
         p = esub.add_parser(name, help=spec.help,
-                            description=f"{spec.help}. Settings: [experiments.{spec.table}] of the config; "
-                                        "--set overrides one field for this run. Progress goes to stderr.")
+                            description=f"{spec.help}.\nSettings: [experiments.{spec.table}] of the config; "
+                                        "--set overrides one field for this run.\nProgress goes to stderr "
+                                        "(on a terminal only).",
+                            epilog=f"example:\n  {EXAMPLES[name]}")
         add_config(p)
         add_plant(p)
-        p.add_argument("--axis", default=None, help=f"axis to run on (default: experiments.{spec.table}.axis)")
+        p.add_argument("--axis", default=None, metavar="AXIS",
+                       help=f"axis to run on (default: experiments.{spec.table}.axis)")
         p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                       help=f"override a field of [experiments.{spec.table}] (e.g. period_s=20); repeatable")
-        p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                       help=f"override a field of [experiments.{spec.table}], its unit in its name "
+                            "(e.g. period_s=20); repeatable")
+        p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
                        help=f"write the CSV, PNG plots and JSON summary here (default: {DEFAULT_OUT}/)")
         p.add_argument("--no-out", action="store_true", help="write nothing; print only")
         p.add_argument("--json", action="store_true", help="print the summary as JSON (SI units) on stdout")

@@ -1,4 +1,7 @@
-"""PNG plots in the manner of the paper's Figs. 16-19 (matplotlib, Agg backend, off-line only)."""
+"""PNG plots in the manner of the paper's Figs. 16-19 (matplotlib, Agg backend, off-line only).
+
+matplotlib is the ``[plots]`` extra: without it every plot function returns no files and the
+experiment's CSV and JSON are written all the same (one line on stderr says how to get the plots)."""
 
 from __future__ import annotations
 
@@ -13,8 +16,12 @@ if TYPE_CHECKING:
 
 
 def _plt():
-    import matplotlib
+    """matplotlib.pyplot on the Agg backend, or None when the ``[plots]`` extra is not installed."""
+    from daemon.extras import optional
 
+    matplotlib = optional("matplotlib", "plots", "the experiment's PNG plots")
+    if matplotlib is None:
+        return None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -29,6 +36,8 @@ def compare_plots(runs: dict, cfg: DaemonConfig, out: Path) -> list[Path]:
     from daemon.experiments.compare import velocity_of
 
     plt = _plt()
+    if plt is None:
+        return []
     dt = cfg.sample_period_s
     paths: list[Path] = []
     names = {"pd": "PD (no friction compensation)", "afc": "acceleration feedback (friction compensated)"}
@@ -112,6 +121,8 @@ def _friction_velocity_axes(ax, ylabel: str, title: str) -> None:
 def quasistatic_plots(r, der: dict, summary: dict, out: Path) -> list[Path]:
     """Figs. 7 (response), 8 (friction-velocity) and 9 (inertial vs applied force)."""
     plt = _plt()
+    if plt is None:
+        return []
     sig = r.signals
     t = sig["t"]
     paths: list[Path] = []
@@ -184,6 +195,8 @@ def quasistatic_plots(r, der: dict, summary: dict, out: Path) -> list[Path]:
 def observer_offline_plots(r, est: dict, summary: dict, out: Path) -> list[Path]:
     """Figs. 10 (Coulomb friction estimate over time) and 11 (against velocity)."""
     plt = _plt()
+    if plt is None:
+        return []
     sig = r.signals
     t = sig["t"]
     o = r.observer
@@ -229,6 +242,8 @@ def observer_offline_plots(r, est: dict, summary: dict, out: Path) -> list[Path]
 def convergence_plots(r, c: dict, summary: dict, out: Path) -> list[Path]:
     """Fig. 12: the estimate after its reset against the un-reset one, and the decay against eq. 12."""
     plt = _plt()
+    if plt is None:
+        return []
     sig = r.signals
     t = sig["t"]
     k = r.reset_index
@@ -273,6 +288,8 @@ def observer_online_plots(r, off: dict, summary: dict, out: Path) -> list[Path]:
     """Fig. 13: live (modified observer) velocity and friction against the off-line ones and the truth,
     over the run (left) and around one reversal (right), where the chattering of sgn(v) shows."""
     plt = _plt()
+    if plt is None:
+        return []
     sig = r.signals
     t = sig["t"]
     o = r.observer
@@ -304,6 +321,8 @@ def observer_online_plots(r, off: dict, summary: dict, out: Path) -> list[Path]:
 def near_limit_plots(runs: dict, axis_cfg, axis_name: str, dt_s: float, summary: dict, out: Path) -> list[Path]:
     """Fig. 20: both controllers on a move that comes within approach_m of both soft limits."""
     plt = _plt()
+    if plt is None:
+        return []
     lim = axis_cfg.limits
     mv = summary["move"]
     fig = plt.figure(figsize=(8, 9))

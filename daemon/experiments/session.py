@@ -22,7 +22,6 @@ Nothing here is on the daemon's 1 kHz path: it is the experiments' own lockstep 
 from __future__ import annotations
 
 import contextlib
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -83,42 +82,30 @@ def require_inside(axis_name: str, axis: AxisConfig, lo_m: float, hi_m: float, w
 
 
 class Progress:
-    """One progress line on the terminal (stderr), at most every ``interval_s`` of wall time.
+    """The experiment's progress on stderr (``daemon.progress``: a rich bar, only on a terminal).
 
-    On a terminal it rewrites the line in place; into a file or pipe it prints a line per update.
-    ``quiet`` silences it (``--json`` output stays clean on stdout in any case)."""
+    ``quiet`` silences it; into a pipe or file it is silent anyway, so ``--json`` output and logs
+    stay clean. The callers call it every sample: the update is rate-limited here to ``interval_s``."""
 
-    def __init__(self, label: str, total_s: float, quiet: bool = False, interval_s: float = 0.5,
-                 stream=None) -> None:
+    def __init__(self, label: str, total_s: float, quiet: bool = False, interval_s: float = 0.2) -> None:
+        from daemon.progress import TaskProgress
+
         self.label, self.total_s, self.quiet = label, total_s, quiet
-        self.interval_s = interval_s if (stream or sys.stderr).isatty() else max(interval_s, 5.0)
-        self.stream = stream or sys.stderr
+        self.interval_s = interval_s
         self._next = 0.0
-        self._t0 = time.monotonic()
-        self._tty = self.stream.isatty()
+        self._bar = TaskProgress(label, total_s, "s", quiet=quiet)
 
     def __call__(self, t_s: float, text: str = "", force: bool = False) -> None:
-        if self.quiet:
+        if not self._bar.active:
             return
         now = time.monotonic()
         if not force and now < self._next:
             return
         self._next = now + self.interval_s
-        frac = min(1.0, max(0.0, t_s / self.total_s)) if self.total_s > 0 else 1.0
-        line = (f"{self.label}: {t_s:7.2f} / {self.total_s:.2f} s ({100 * frac:3.0f} %)  {text}"
-                f"  [{now - self._t0:5.1f} s wall]")
-        if self._tty:
-            self.stream.write("\r" + line[:150].ljust(150))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+        self._bar.update(min(max(t_s, 0.0), self.total_s), text)
 
     def done(self, text: str = "") -> None:
-        if self.quiet:
-            return
-        line = f"{self.label}: done{(': ' + text) if text else ''}  [{time.monotonic() - self._t0:.1f} s wall]"
-        self.stream.write(("\r" + line.ljust(150) + "\n") if self._tty else line + "\n")
-        self.stream.flush()
+        self._bar.done(text)
 
 
 @dataclass

@@ -1,8 +1,11 @@
-"""``hydrotrack target|status|watch|record|enable|disable|reset|controller``: talk to a running
-daemon over Zenoh (client mode, to the daemon's listen endpoints from the config).
+"""``hydrotrack target|status|watch|record|enable|disable|reset|controller|gains``: talk to a running
+daemon over Zenoh (client mode, to the daemon's listen endpoints from the config), or with
+``--via socket`` over its local control socket (every verb but ``watch`` and ``record``, which need
+the telemetry stream only Zenoh carries; ``target --wait`` needs Zenoh's events likewise).
 
-Exit codes: 0 done; 1 the daemon refused (target rejected or aborted, command not ok, a gap in a
-recording); 2 a config error; 3 no daemon answered or Zenoh could not connect.
+Exit codes (``daemon/exit_codes.py``, the same for both ways): 0 done; 1 the daemon refused (target
+rejected or aborted, command not ok, a gap in a recording); 2 a usage or config error; 3 no daemon
+answered (nothing on the socket, or Zenoh could not connect).
 
 ``--connect ENDPOINT`` overrides where to connect; ``--zenoh-config FILE`` (or the config's
 ``zenoh.client_config_file``) is the client's Zenoh JSON5, e.g. the credentials of an ACL
@@ -20,85 +23,133 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-NO_DAEMON = 3
-REFUSED = 1
+from daemon.exit_codes import FAILED, UNREACHABLE, USAGE
+
+NO_DAEMON = UNREACHABLE
+REFUSED = FAILED
 
 
-def _add_common(p: argparse.ArgumentParser, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
+def _add_common(p: argparse.ArgumentParser, add_config: Callable[[argparse.ArgumentParser], None],
+                via: bool = True) -> None:
     add_config(p)
+    if via:
+        p.add_argument("--via", choices=("zenoh", "socket"), default="zenoh",
+                       help="how to reach the daemon: zenoh (default; the network interface) or socket "
+                            "(the local control socket, works with the network down)")
+        p.add_argument("--socket", default=None, metavar="PATH",
+                       help="--via socket: the control socket (default: loop.control_socket, else "
+                            "$RUNTIME_DIRECTORY/control.sock, else /tmp/hydrotrack-<machine>.sock)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint of the daemon (default: its listen endpoints from the config); repeatable")
+                   help="Zenoh endpoint of the daemon, e.g. tcp/127.0.0.1:7447 (default: its listen endpoints "
+                        "from the config); repeatable")
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="client Zenoh JSON5 config (credentials); default: zenoh.client_config_file")
-    p.add_argument("--timeout-s", type=float, default=3.0, help="how long to wait for a reply (default 3)")
+    p.add_argument("--timeout-s", type=float, default=3.0, metavar="S",
+                   help="how long to wait for a reply, s (default 3)")
 
 
 def add_net_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
-    t = sub.add_parser("target", help="send a target to the running daemon (over Zenoh); --wait for in_position")
+    t = sub.add_parser("target", help="send a target to the running daemon; --wait for in_position",
+                       description="Send one target (a position per axis) to the running daemon. It is checked as "
+                                   "any target is (finite, inside the soft limits less the margin, a sane move "
+                                   "time) and planned as a quintic move.",
+                       epilog="examples:\n  hydrotrack target 0.15 0.12 --wait\n"
+                              "  hydrotrack target 0.10 0.10 --move-time-s 0.5 --via socket")
     _add_common(t, add_config)
     t.add_argument("positions_m", nargs="+", type=float, metavar="POS_M",
                    help="one position in metres per configured axis, in config order (e.g. X Y)")
     t.add_argument("--id", default=None, help="target id (default: a new one)")
-    t.add_argument("--move-time-s", type=float, default=None)
-    t.add_argument("--max-velocity-m-per-s", type=float, default=None)
-    t.add_argument("--wait", action="store_true", help="wait for in_position (or aborted/fault) and print it")
-    t.add_argument("--wait-timeout-s", type=float, default=None,
-                   help="how long --wait waits (default: the planned move time + 5 s)")
-    t.add_argument("--json", action="store_true")
+    t.add_argument("--move-time-s", type=float, default=None, metavar="S",
+                   help="duration of the move, s (default: planned from the velocity and acceleration limits)")
+    t.add_argument("--max-velocity-m-per-s", type=float, default=None, metavar="M_PER_S",
+                   help="cap on the move's velocity, m/s (zenoh only)")
+    t.add_argument("--wait", action="store_true",
+                   help="wait for in_position (or aborted/fault) and print it (zenoh only: needs the events)")
+    t.add_argument("--wait-timeout-s", type=float, default=None, metavar="S",
+                   help="how long --wait waits, s (default: the planned move time + 5 s)")
+    t.add_argument("--json", action="store_true", help="print the answer (and the final event) as JSON")
     t.set_defaults(func=cmd_target)
 
-    s = sub.add_parser("status", help="the running daemon's status (machine and axis states, faults, timing)")
+    s = sub.add_parser("status", help="the running daemon's status (config file, machine and axis states, faults, timing)",
+                       epilog="examples:\n  hydrotrack status\n  hydrotrack status --via socket --json")
     _add_common(s, add_config)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the status as JSON")
     s.set_defaults(func=cmd_status)
 
-    w = sub.add_parser("watch", help="live terminal view of every axis (telemetry and status over Zenoh)")
-    _add_common(w, add_config)
-    w.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
-    w.add_argument("--refresh-hz", type=float, default=10.0)
+    w = sub.add_parser("watch", help="live terminal view of every axis (telemetry and status over Zenoh)",
+                       description="A live table of every axis (position, desired, error, velocity, current, "
+                                   "pressures, force) and the faults, redrawn in place on a terminal; one frame "
+                                   "after another into a pipe.",
+                       epilog="example:\n  hydrotrack watch --connect tcp/127.0.0.1:7447 --refresh-hz 5")
+    _add_common(w, add_config, via=False)
+    w.add_argument("--seconds", type=float, default=None, metavar="S",
+                   help="stop after this long, s (default: until Ctrl-C)")
+    w.add_argument("--refresh-hz", type=float, default=10.0, metavar="HZ", help="redraws per second, Hz (default 10)")
     w.set_defaults(func=cmd_watch)
 
-    r = sub.add_parser("record", help="record every telemetry sample of every axis to a CSV file")
-    _add_common(r, add_config)
-    r.add_argument("--seconds", type=float, required=True)
-    r.add_argument("--out", type=Path, required=True, metavar="FILE.csv")
+    r = sub.add_parser("record", help="record every telemetry sample of every axis to a CSV file",
+                       description="Subscribe to the binary telemetry of every axis for a while and write one CSV "
+                                   "row per tick; reports lost batches and missing rows (exit 1 if any).",
+                       epilog="example:\n  hydrotrack record --seconds 10 --out run.csv")
+    _add_common(r, add_config, via=False)
+    r.add_argument("--seconds", type=float, required=True, metavar="S", help="how long to record, s")
+    r.add_argument("--out", type=Path, required=True, metavar="FILE.csv", help="the CSV to write")
     r.set_defaults(func=cmd_record)
 
     for name, text in (("enable", "enable the axes (or --axis A)"), ("disable", "disable the axes (or --axis A)"),
                        ("reset", "reset latched faults (or --axis A)")):
-        c = sub.add_parser(name, help=f"{text} of the running daemon")
+        c = sub.add_parser(name, help=f"{text} of the running daemon",
+                           epilog=f"examples:\n  hydrotrack {name}\n  hydrotrack {name} --axis x --via socket")
         _add_common(c, add_config)
-        c.add_argument("--axis", default=None)
-        c.add_argument("--json", action="store_true")
+        c.add_argument("--axis", default=None, metavar="AXIS", help="one axis by name (default: every axis)")
+        c.add_argument("--json", action="store_true", help="print the reply as JSON")
         c.set_defaults(func=cmd_axis_command, command_name=name)
 
-    k = sub.add_parser("controller", help="select the control law of the running daemon")
+    k = sub.add_parser("controller", help="select the control law of the running daemon (axes at rest)",
+                       epilog="example:\n  hydrotrack controller afc")
     _add_common(k, add_config)
-    k.add_argument("kind", choices=("pd", "afc"))
-    k.add_argument("--json", action="store_true")
+    k.add_argument("kind", choices=("pd", "afc"), help="pd (position + velocity) or afc (acceleration feedback)")
+    k.add_argument("--json", action="store_true", help="print the reply as JSON")
     k.set_defaults(func=cmd_controller)
+
+    g = sub.add_parser("gains", help="the running daemon's gains per axis",
+                       epilog="example:\n  hydrotrack gains --via socket")
+    _add_common(g, add_config)
+    g.set_defaults(func=cmd_gains)
 
 
 # -- plumbing -------------------------------------------------------------------------------------
 def _client(args):
     from daemon.config import load_config
-    from daemon.net.client import DaemonClient
 
     cfg = load_config(args.config)
+    if getattr(args, "via", "zenoh") == "socket":
+        from daemon.runtime.control_socket import default_socket_path
+        from daemon.runtime.socket_client import SocketClient
+
+        return cfg, SocketClient(Path(args.socket) if args.socket else default_socket_path(cfg), args.timeout_s)
+    from daemon.net.client import DaemonClient
+
     return cfg, DaemonClient(cfg, args.connect, args.zenoh_config, timeout_s=args.timeout_s)
 
 
 def _run(args, body: Callable) -> int:
-    from daemon.net.session import NetError
+    from daemon.runtime.socket_client import SocketUnreachable
 
+    if getattr(args, "via", "zenoh") == "socket":
+        unreachable: tuple[type[Exception], ...] = (SocketUnreachable,)
+    else:
+        from daemon.net.session import NetError
+
+        unreachable = (NetError, SocketUnreachable)
     try:
         cfg, client = _client(args)
-    except NetError as exc:
+    except unreachable as exc:
         print(f"hydrotrack {args.command}: {exc}", file=sys.stderr)
         return NO_DAEMON
     try:
         return body(cfg, client)
-    except NetError as exc:
+    except unreachable as exc:
         print(f"hydrotrack {args.command}: {exc}", file=sys.stderr)
         return NO_DAEMON
     finally:
@@ -130,6 +181,15 @@ def cmd_controller(args) -> int:
                                                        args.json, f"controller {args.kind}"))
 
 
+def cmd_gains(args) -> int:
+    def body(cfg, client) -> int:
+        reply = client.command("gains")
+        print(json.dumps(reply, indent=2))
+        return 0 if reply.get("ok") else REFUSED
+
+    return _run(args, body)
+
+
 def cmd_status(args) -> int:
     def body(cfg, client) -> int:
         st = client.status()
@@ -141,6 +201,8 @@ def cmd_status(args) -> int:
 
 def format_status(st: dict) -> str:
     lines = [f"machine {st.get('machine', '?')}: {st.get('state', '?')}"]
+    if st.get("config_file"):
+        lines.append(f"  config: {st['config_file']}")
     axes = st.get("axes")
     if isinstance(axes, dict):
         for name, a in axes.items():
@@ -159,12 +221,17 @@ def format_status(st: dict) -> str:
 
 
 def cmd_target(args) -> int:
+    if args.via == "socket" and (args.wait or args.max_velocity_m_per_s is not None):
+        print("hydrotrack target: --wait and --max-velocity-m-per-s need --via zenoh (the control socket "
+              "carries no events and no velocity cap)", file=sys.stderr)
+        return USAGE
+
     def body(cfg, client) -> int:
         axes = list(cfg.axes)
         if len(args.positions_m) != len(axes):
             print(f"hydrotrack target: give one position per axis ({', '.join(axes)}), got {len(args.positions_m)}",
                   file=sys.stderr)
-            return 2
+            return USAGE
         tid = args.id or f"cli-{os.getpid()}-{time.time_ns() % 10**12}"
         target: dict = {"id": tid, **{f"{a}_m": v for a, v in zip(axes, args.positions_m)}}
         if args.move_time_s is not None:
@@ -259,22 +326,28 @@ def cmd_watch(args) -> int:
                 client.subscribe_json(client.keys.status, on_status)]
         tty = sys.stdout.isatty()
         t_end = time.monotonic() + args.seconds if args.seconds else float("inf")
-        period = 1.0 / args.refresh_hz
-        frames = 0
+        period = 1.0 / max(args.refresh_hz, 0.1)
+        live = None
+        if tty:  # redrawn in place by rich (no clear-screen flicker), cut to the terminal's size
+            from rich.live import Live
+
+            live = Live(watch_table(client.keys.prefix, {}, {}), auto_refresh=False, screen=False,
+                        vertical_overflow="crop")
+            live.start()
         try:
             while time.monotonic() < t_end:
                 time.sleep(min(period, max(0.0, t_end - time.monotonic())))
                 with lock:
-                    text = format_watch(client.keys.prefix, latest, status)
-                if tty:
-                    sys.stdout.write("\x1b[H\x1b[J" + text + "\n")
-                else:
-                    sys.stdout.write(text + "\n\n")
-                sys.stdout.flush()
-                frames += 1
+                    if live is not None:
+                        live.update(watch_table(client.keys.prefix, latest, status), refresh=True)
+                    else:
+                        sys.stdout.write(format_watch(client.keys.prefix, latest, status) + "\n\n")
+                        sys.stdout.flush()
         except KeyboardInterrupt:
             pass
         finally:
+            if live is not None:
+                live.stop()
             for s in subs:
                 s.undeclare()
         return 0 if latest else NO_DAEMON
@@ -305,6 +378,47 @@ def format_watch(prefix: str, tel: dict, status: dict) -> str:
     if "loop" in status:
         lines.append(f"  loop: {_loop_line(status['loop'])}")
     return "\n".join(lines)
+
+
+_STATE_STYLE = {"FAULT": "bold white on red", "ENABLED": "green", "MOVING": "bold cyan", "DISABLED": "yellow",
+                "INIT": "dim", "STOPPING": "magenta"}
+
+
+def watch_table(prefix: str, tel: dict, status: dict):
+    """The ``watch`` view for a terminal: a rich renderable (states and faults in colour; rich
+    shrinks and folds the columns to the terminal's width)."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    state = str(status.get("state", "?"))
+    head = Text.assemble((prefix, "bold"), "   machine ", (state, _STATE_STYLE.get(state, "")),
+                         f"   t {tel.get('t_s', float('nan')):.3f} s   tick {tel.get('tick', '?')}")
+    table = Table(box=None, pad_edge=False, header_style="bold")
+    for col in ("axis", "state", "pos mm", "desired mm", "error mm", "vel mm/s", "i mA", "p_head MPa",
+                "p_rod MPa", "force N"):
+        table.add_column(col, justify="left" if col in ("axis", "state") else "right", overflow="fold")
+    for name, a in (tel.get("axes") or {}).items():
+        st = str(a.get("state_name", a.get("state")))
+        try:
+            table.add_row(name, Text(st, _STATE_STYLE.get(st, "")), f"{a['position_m'] * 1e3:.3f}",
+                          f"{a['desired_position_m'] * 1e3:.3f}",
+                          f"{(a['desired_position_m'] - a['position_m']) * 1e3:.3f}",
+                          f"{a['velocity_m_per_s'] * 1e3:.2f}", f"{a['current_A'] * 1e3:.2f}",
+                          f"{a['p_head_Pa'] * 1e-6:.3f}", f"{a['p_rod_Pa'] * 1e-6:.3f}", f"{a['force_N']:.1f}")
+        except (KeyError, TypeError):
+            table.add_row(name, Text("(incomplete row)", "dim"))
+    parts: list = [head, table if tel.get("axes") else Text("  (no telemetry yet)", "dim")]
+    faults = status.get("faults") or status.get("active_faults")
+    if faults:
+        for f in faults if isinstance(faults, list) else [faults]:
+            msg = f"  fault: axis {f.get('axis')}: {f.get('code')}: {f.get('message')}" if isinstance(f, dict) else f"  fault: {f}"
+            parts.append(Text(msg, "bold red"))
+    else:
+        parts.append(Text("  faults: none", "green"))
+    if "loop" in status:
+        parts.append(Text(f"  loop: {_loop_line(status['loop'])}", "dim"))
+    return Group(*parts)
 
 
 def _loop_line(loop) -> str:
@@ -342,8 +456,17 @@ def cmd_record(args) -> int:
                     batches[axis].append(b)
                     trackers[axis].add(b)
 
+        from daemon.progress import TaskProgress
+
         sub = client.subscribe_telemetry_bin(on_batch)
-        time.sleep(args.seconds)
+        t0 = time.monotonic()
+        with TaskProgress(f"record {args.out}", args.seconds, "s") as bar:
+            while (left := args.seconds - (time.monotonic() - t0)) > 0:
+                time.sleep(min(0.25, left) if bar.active else left)
+                with lock:
+                    rows = sum(t.as_dict()["rows"] for t in trackers.values())
+                bar.update(min(args.seconds, time.monotonic() - t0), f"{rows} rows")
+            bar.done()
         sub.undeclare()
         with lock:
             n = write_csv(args.out, list(cfg.axes), batches)

@@ -1,4 +1,7 @@
-"""``hydrotrack run`` (the service) and ``hydrotrack ctl ...`` (the local control socket)."""
+"""``hydrotrack run`` (the service) and ``hydrotrack ctl ...`` (the local control socket).
+
+``ctl`` is the older spelling of the verbs with ``--via socket`` (``hydrotrack status --via socket``);
+it stays for scripts, and it is the only spelling of ``move`` with AXIS=METRES pairs."""
 
 from __future__ import annotations
 
@@ -10,18 +13,21 @@ from collections.abc import Callable
 from pathlib import Path
 
 from daemon.config import ConfigError, load_config
+from daemon.config_locate import locate_config
+from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
 
 
 def _print_config_error(exc: ConfigError) -> int:
     print(f"{exc.source}: INVALID", file=sys.stderr)
     for path, reason in exc.errors:
         print(f"  {path}: {reason}", file=sys.stderr)
-    return 2
+    return USAGE
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    located = locate_config(args.config)
     try:
-        cfg = load_config(args.config, args.set)
+        cfg = load_config(located.path, args.set)
     except ConfigError as exc:
         return _print_config_error(exc)
     from daemon.runtime.control_socket import ControlServer, default_socket_path
@@ -32,7 +38,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from daemon.service.logging import configure_logging, get_logger
     from daemon.service.sdnotify import Notifier
 
-    configure_logging(args.log_level or cfg.logging.level, cfg.logging.json_lines)
+    journal = {"auto": None, "on": True, "off": False}[args.journal_prefix]
+    configure_logging(args.log_level or cfg.logging.level, cfg.logging.json_lines, journal=journal)
     log = get_logger("hydrotrack")
     # Read NOTIFY_SOCKET once and remove it, so no child process can speak for us.
     notifier = Notifier(unset_environment=True)
@@ -40,9 +47,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         steps = load_script(args.script) if args.script else []
     except ScriptError as err:
         log.error("invalid script", error=str(err))
-        return 2
-    source = str(args.config or "built-in default config/hydrotrack.toml")
-    log.info("starting", config=source, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
+        return USAGE
+    source = str(located.path)
+    log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
              period_s=cfg.sample_period_s, systemd=notifier.enabled)
     if not cfg.hal.backend == "embedded":  # a lockstep in-process plant needs no real time
         from daemon.loop.rt import setup_helper_threads
@@ -56,7 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     except DaemonError as err:
         log.error("start-up failed", error=str(err))
         notifier.status(f"start-up failed: {err}")
-        return 1
+        return FAILED
     sup = Supervisor(daemon, notifier, log)
     server = recorder = runner = zsvc = None
     try:
@@ -71,7 +78,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             except NetError as err:
                 log.error("start-up failed: zenoh", error=str(err))
                 notifier.status(f"start-up failed: zenoh: {err}")
-                return 1
+                return FAILED
             log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen), connect=list(cfg.zenoh.connect),
                      config_file=cfg.zenoh.config_file, prefix=f"hydrotrack/{cfg.machine}")
         sock_path = Path(args.socket) if args.socket else default_socket_path(cfg)
@@ -119,16 +126,20 @@ def _socket_of(args: argparse.Namespace) -> Path:
     return default_socket_path(load_config(args.config, args.set))
 
 
+class _BadPositions(ValueError):
+    pass
+
+
 def _parse_positions(items: list[str]) -> dict[str, float]:
     out = {}
     for item in items:
         axis, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"hydrotrack ctl move: expected AXIS=METRES, got {item!r}")
+            raise _BadPositions(f"hydrotrack ctl move: expected AXIS=METRES, got {item!r}")
         try:
             out[axis] = float(value)
         except ValueError:
-            raise SystemExit(f"hydrotrack ctl move: {value!r} is not a number of metres") from None
+            raise _BadPositions(f"hydrotrack ctl move: {value!r} is not a number of metres") from None
     return out
 
 
@@ -141,7 +152,11 @@ def cmd_ctl(args: argparse.Namespace) -> int:
     if args.ctl == "controller":
         req["kind"] = args.kind
     if args.ctl == "move":
-        req.update({"positions_m": _parse_positions(args.positions), "id": args.id})
+        try:
+            req.update({"positions_m": _parse_positions(args.positions), "id": args.id})
+        except _BadPositions as exc:
+            print(exc, file=sys.stderr)
+            return USAGE
         if args.move_time_s is not None:
             req["move_time_s"] = args.move_time_s
     try:
@@ -149,41 +164,74 @@ def cmd_ctl(args: argparse.Namespace) -> int:
         reply = request(path, req, args.timeout_s)
     except ConfigError as exc:
         return _print_config_error(exc)
-    except OSError as err:
+    except (OSError, ValueError) as err:  # ValueError: a reply cut short (the daemon stopping)
         print(f"hydrotrack ctl: no daemon at {path}: {err}", file=sys.stderr)
-        return 1
+        return UNREACHABLE
     print(json.dumps(reply, indent=2))
-    return 0 if reply.get("ok") else 1
+    return OK if reply.get("ok") else FAILED
+
+
+RUN_DESCRIPTION = """\
+Run the controller service: open the HAL, bring every axis to a safe state, run the 1 kHz loop and
+serve targets and commands (Zenoh, the control socket) until SIGTERM or --duration-s; then a
+controlled stop (moving axes decelerate, valves closed). Under systemd it sends READY=1 once every
+axis has good samples and feeds the watchdog while the loop runs.
+
+The config is the first of --config, $HYDROTRACK_CONFIG, /etc/hydrotrack/hydrotrack.toml and the
+packaged default; the "starting" log line names the file and where it came from."""
+
+RUN_EPILOG = """\
+examples:
+  hydrotrack run                                        # the packaged default: embedded plant
+  hydrotrack run --config /etc/hydrotrack/hydrotrack.toml
+  hydrotrack run --set hal.backend=emulator --set hal.options.port=47111 --auto-enable --record run.csv
+  hydrotrack run --duration-s 5 --script moves.toml --log-level debug"""
 
 
 def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
-    r = sub.add_parser("run", help="run the controller service (the 1 kHz loop through the configured HAL)")
+    r = sub.add_parser("run", help="run the controller service (the 1 kHz loop through the configured HAL)",
+                       description=RUN_DESCRIPTION, epilog=RUN_EPILOG)
     add_config(r)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, dotted key (hal.options.port=47111); repeatable")
-    r.add_argument("--duration-s", type=float, default=None, help="stop (controlled) after this much loop time")
-    r.add_argument("--script", type=Path, default=None, help="TOML of timed commands (see daemon/runtime/script.py)")
-    r.add_argument("--record", type=Path, default=None, help="write every tick's telemetry to this CSV")
-    r.add_argument("--socket", default=None, help="control socket path (default: see loop.control_socket)")
+    r.add_argument("--duration-s", type=float, default=None, metavar="S",
+                   help="stop (controlled) after this much loop time, s (default: run until SIGTERM)")
+    r.add_argument("--script", type=Path, default=None, metavar="FILE",
+                   help="TOML of timed commands (see daemon/runtime/script.py)")
+    r.add_argument("--record", type=Path, default=None, metavar="FILE.csv",
+                   help="write every tick's telemetry to this CSV")
+    r.add_argument("--socket", default=None, metavar="PATH",
+                   help="control socket path (default: loop.control_socket, else $RUNTIME_DIRECTORY/control.sock, "
+                        "else /tmp/hydrotrack-<machine>.sock)")
     r.add_argument("--auto-enable", action="store_true", help="enable every axis once it has good samples")
-    r.add_argument("--log-level", default=None, help="debug, info, warning, error (default: logging.level)")
+    r.add_argument("--log-level", default=None, choices=("debug", "info", "warning", "error", "critical"),
+                   help="log level (default: the config's logging.level)")
+    r.add_argument("--journal-prefix", choices=("auto", "on", "off"), default="auto",
+                   help="start each log line with its syslog priority <N> for journald: auto (when stderr is "
+                        "the journal, $JOURNAL_STREAM), on, off (default auto)")
     r.set_defaults(func=cmd_run)
 
-    c = sub.add_parser("ctl", help="command a running daemon through its local control socket")
+    c = sub.add_parser("ctl", help="command a running daemon through its local control socket",
+                       description="The local control socket's verbs (the same as status/enable/... --via "
+                                   "socket, plus move with AXIS=METRES).",
+                       epilog="examples:\n  hydrotrack ctl --socket /run/hydrotrack/control.sock status\n"
+                              "  hydrotrack ctl move x=0.15 y=0.12 --move-time-s 0.5")
     add_config(c)
-    c.add_argument("--socket", default=None, help="control socket path (default: from the config)")
-    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="as for run")
-    c.add_argument("--timeout-s", type=float, default=5.0)
-    csub = c.add_subparsers(dest="ctl", required=True)
+    c.add_argument("--socket", default=None, metavar="PATH", help="control socket path (default: from the config)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, as for run (e.g. to find the socket path)")
+    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S", help="how long to wait for a reply, s (default 5)")
+    csub = c.add_subparsers(dest="ctl", required=True, metavar="VERB")
     csub.add_parser("status", help="machine and axis states, faults, loop timing")
     csub.add_parser("gains", help="the running gains")
     for name in ("enable", "disable", "reset"):
         p = csub.add_parser(name, help=f"{name} one axis or all")
-        p.add_argument("--axis", default=None)
+        p.add_argument("--axis", default=None, metavar="AXIS", help="one axis by name (default: every axis)")
     pc = csub.add_parser("controller", help="select the control law (axes at rest)")
-    pc.add_argument("kind", choices=["pd", "afc"])
+    pc.add_argument("kind", choices=["pd", "afc"], help="pd (position + velocity) or afc (acceleration feedback)")
     pm = csub.add_parser("move", help="move axes: hydrotrack ctl move x=0.15 y=0.12")
-    pm.add_argument("positions", nargs="+", metavar="AXIS=METRES")
-    pm.add_argument("--id", default="ctl")
-    pm.add_argument("--move-time-s", type=float, default=None)
+    pm.add_argument("positions", nargs="+", metavar="AXIS=METRES", help="target position of an axis, m")
+    pm.add_argument("--id", default="ctl", help="target id (default ctl)")
+    pm.add_argument("--move-time-s", type=float, default=None, metavar="S",
+                    help="duration of the move, s (default: planned from the limits)")
     c.set_defaults(func=cmd_ctl)

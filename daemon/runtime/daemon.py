@@ -321,6 +321,7 @@ class Daemon:
                      "hal_errors": loop.hal_errors},
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
                                                      if isinstance(getattr(loop.backend, "counters", None), dict) else {})},
+            "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
         }
 
     def add_event_listener(self, callback: Callable[[Event], None]) -> None:

@@ -6,6 +6,12 @@ in the same order: timestamp (ISO-8601, UTC, 'Z'), level, logger, event, then th
 (``axis="x"``) sorted by key. On a TTY the same events go through structlog's ConsoleRenderer, in
 colour unless $NO_COLOR is set.
 
+When stderr is the journal (systemd sets ``$JOURNAL_STREAM`` to the device and inode of the stream
+it connected; we compare it with the stream's ``fstat``), each line starts with the syslog priority
+in angle brackets (``<3>`` error, ``<4>`` warning, ``<6>`` info, ``<7>`` debug; sd-daemon(3)):
+journald strips it and stores it as PRIORITY=, so ``journalctl -u hydrotrack -p err`` shows the
+faults and the JSON that follows stays clean. ``journal=True/False`` forces it on or off.
+
 Records from libraries that use the standard library's ``logging`` (python-can, zenoh's Python
 side) are routed through the same renderer via ``structlog.stdlib.ProcessorFormatter``, so one
 stream carries one format.
@@ -32,6 +38,17 @@ log_levels: dict[str, int] = {
     "warning": logging.WARNING,
     "error": logging.ERROR,
     "critical": logging.CRITICAL,
+}
+
+#: syslog priority (PRIORITY=) of each level name, as journald reads it from a "<N>" line prefix.
+SYSLOG_PRIORITY: dict[str, int] = {
+    "critical": 2,
+    "exception": 3,  # log.exception(): an error with a traceback
+    "error": 3,
+    "warning": 4,
+    "warn": 4,
+    "info": 6,
+    "debug": 7,
 }
 
 # The keys every JSON line starts with, in this order; the rest follow sorted.
@@ -83,20 +100,50 @@ def parse_level(level: str) -> int:
         raise ValueError(f"unknown log level {level!r}; expected one of {', '.join(log_levels)}") from None
 
 
+def stream_is_journal(stream: TextIO, env: dict[str, str] | None = None) -> bool:
+    """True when ``stream`` is the journal stream systemd gave us ($JOURNAL_STREAM = "dev:inode").
+    Compared with the stream's own fstat, so stdout redirected to a file under systemd is not taken
+    for the journal (systemd.exec(5), $JOURNAL_STREAM)."""
+    value = (os.environ if env is None else env).get("JOURNAL_STREAM", "")
+    dev, sep, ino = value.partition(":")
+    if not sep:
+        return False
+    try:
+        st = os.fstat(stream.fileno())
+        return st.st_dev == int(dev) and st.st_ino == int(ino)
+    except (AttributeError, ValueError, OSError):  # no fileno (a StringIO), a closed stream, junk
+        return False
+
+
+class _PriorityPrefix:
+    """Wraps the final renderer: ``<N>`` + the rendered line, N the level's syslog priority."""
+
+    def __init__(self, renderer: Processor) -> None:
+        self.renderer = renderer
+
+    def __call__(self, logger: WrappedLogger, method: str, event_dict: EventDict) -> str:
+        level = str(event_dict.get("level", method)).lower()
+        return f"<{SYSLOG_PRIORITY.get(level, 6)}>" + str(self.renderer(logger, method, event_dict))
+
+
 class _OurHandler(logging.StreamHandler):
     """Marks the stdlib handler we install, so a second configure_logging() replaces it."""
 
 
-def configure_logging(level: str = "info", json: bool | None = None, stream: TextIO | None = None) -> None:
+def configure_logging(level: str = "info", json: bool | None = None, stream: TextIO | None = None,
+                      journal: bool | None = None) -> None:
     """Configure structlog (and the stdlib root logger) to write to ``stream``.
 
     ``json=None`` picks JSON lines when ``stream`` is not a TTY, console lines when it is.
+    ``journal=None`` prefixes each line with its syslog priority when ``stream`` is the journal
+    (``stream_is_journal``); True or False forces the prefix on or off.
     ``stream`` defaults to sys.stderr as it is at call time (so pytest's capture works).
     Calling this again replaces the previous configuration; it never stacks handlers.
     """
     numeric = parse_level(level)
     stream = sys.stderr if stream is None else stream
     as_json = not _is_tty(stream) if json is None else json
+    prefix = stream_is_journal(stream) if journal is None else journal
 
     shared: list[Processor] = [
         structlog.contextvars.merge_contextvars,
@@ -115,6 +162,8 @@ def configure_logging(level: str = "info", json: bool | None = None, stream: Tex
     else:
         colors = _is_tty(stream) and "NO_COLOR" not in os.environ
         renderer = [structlog.dev.ConsoleRenderer(colors=colors)]  # renders exc_info itself
+    if prefix:
+        renderer[-1] = _PriorityPrefix(renderer[-1])
 
     structlog.configure(
         processors=[*shared, *renderer],

@@ -24,8 +24,11 @@ from hal.canopen.cia408 import ValveState
 from hal.canopen.options import PRESSURE_UNITS
 from plant_emulator.can_face.node import EmulatedNode, PdoConfig, Send
 from plant_emulator.can_face.valve_dsm import ValveDsm
+from plant_emulator.params import packaged_data_dir
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+# The EDS files are package data (config/, shipped as hydrotrack_config), not site configuration:
+# $HYDROTRACK_CONFIG_DIR does not move them.
+CONFIG_DIR = packaged_data_dir()
 VALVE_EDS = CONFIG_DIR / "cia408_valve.eds"
 POSITION_EDS = CONFIG_DIR / "cia406_position.eds"
 PRESSURE_EDS = CONFIG_DIR / "cia404_pressure.eds"

@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal import wire
-from plant_emulator.cli_args import add_plant_args
+from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.can_face.face import CAN_KINDS, KINDS, ROLES, CanFace
 from plant_emulator.can_face.loop import serve
 from plant_emulator.can_face.transport import PythonCanPort, SocketcandServer
@@ -168,17 +168,29 @@ class CanEmulatorProcess:
 
 # -- command line ----------------------------------------------------------------------------------
 def build_serve_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator can", description="plant emulator with a CANopen face")
-    add_plant_args(ap, "each SYNC advances the plant one period")
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator can", description="plant emulator with a CANopen face: "
+                                 "the valve (CiA 408), position (CiA 406) and pressure (CiA 404) devices of every "
+                                 "axis on one bus.\nSub-commands: [serve] (default), fault, clear, status "
+                                 "(each with --help).",
+                                 epilog="examples:\n  hydrotrack-emulator can --port 29536 --lockstep\n"
+                                        "  hydrotrack-emulator can fault --port CONTROL_PORT pdo-stop --axis x "
+                                        "--device position",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_plant_args(ap, "each SYNC advances the plant one period (no clock of its own)")
     ap.add_argument("--interface", default="socketcand",
-                    help="socketcand: serve the bus on --host/--port; else a python-can interface to join")
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT, help="socketcand TCP port (0: ephemeral, printed)")
-    ap.add_argument("--channel", default="can0", help="bus name clients open (socketcand) or python-can channel")
+                    help="socketcand: serve the bus on --host/--port (default); else a python-can interface to join")
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
+                    help=f"socketcand TCP port (0: ephemeral, printed; default {DEFAULT_PORT})")
+    ap.add_argument("--channel", default="can0", help="bus name clients open (socketcand) or python-can channel "
+                                                      "(default can0)")
     ap.add_argument("--control-port", type=int, default=0, help="UDP control channel (0: ephemeral, printed)")
-    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, help="current of the valve's fail-safe spool")
-    ap.add_argument("--position-step-nm", type=int, default=None, help="0x6005.01 (default: the plant's resolution)")
-    ap.add_argument("--master-node-id", type=int, default=127, help="whose heartbeat the valves consume")
+    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
+                    help="current of the valve's fail-safe spool position, mA (default 0)")
+    ap.add_argument("--position-step-nm", type=int, default=None, metavar="NM",
+                    help="0x6005.01 position step, nm (default: the plant's resolution)")
+    ap.add_argument("--master-node-id", type=int, default=127, metavar="ID",
+                    help="whose heartbeat the valves consume (default 127)")
     return ap
 
 
@@ -214,26 +226,38 @@ def serve_main(argv: Sequence[str]) -> int:
 
 def build_fault_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hydrotrack-emulator can fault", description="inject a fault into the CAN face")
-    ap.add_argument("kind", choices=sorted(set(KINDS) | {k.replace("_", "-") for k in KINDS}))
+    ap.add_argument("kind", choices=sorted(set(KINDS) | {k.replace("_", "-") for k in KINDS}), help="the fault")
     _client_args(ap)
-    ap.add_argument("--axis", default=None)
-    ap.add_argument("--device", choices=ROLES, default=None, help="heartbeat_stop, pdo_stop, emcy, garbage")
-    ap.add_argument("--code", type=lambda s: int(s, 0), default=None, help="emcy/valve_fault: EMCY error code")
-    ap.add_argument("--what", choices=["wrong_length", "foreign"], default=None, help="garbage")
-    ap.add_argument("--per-sync", type=int, default=None, help="garbage foreign / bus_errors: frames per SYNC")
-    ap.add_argument("--value-counts", type=int, default=None)
-    ap.add_argument("--amplitude-counts", type=int, default=None)
-    ap.add_argument("--probability", type=float, default=None)
-    ap.add_argument("--which", choices=["head", "rod", "both"], default=None)
-    ap.add_argument("--pressure-pa", type=float, default=None)
-    ap.add_argument("--current-mA", type=float, default=None)
+    ap.add_argument("--axis", default=None, help="axis name (default: every axis)")
+    ap.add_argument("--device", choices=ROLES, default=None, help="heartbeat_stop, pdo_stop, emcy, garbage: which device")
+    ap.add_argument("--code", type=_int_auto, default=None, help="emcy/valve_fault: EMCY error code (e.g. 0x5000)")
+    ap.add_argument("--what", choices=["wrong_length", "foreign"], default=None, help="garbage: which kind")
+    ap.add_argument("--per-sync", type=int, default=None, metavar="N",
+                    help="garbage foreign / bus_errors: frames per SYNC")
+    ap.add_argument("--value-counts", type=int, default=None, metavar="COUNTS",
+                    help="stuck: position to freeze at, sensor counts")
+    ap.add_argument("--amplitude-counts", type=int, default=None, metavar="COUNTS", help="spikes: +-N counts")
+    ap.add_argument("--probability", type=float, default=None, metavar="P", help="spikes: per-sample probability, 0..1")
+    ap.add_argument("--which", choices=["head", "rod", "both"], default=None, help="open-circuit transducer")
+    ap.add_argument("--pressure-pa", type=float, default=None, metavar="PA",
+                    help="supply-loss: remaining supply pressure, Pa")
+    ap.add_argument("--current-mA", type=float, default=None, metavar="MA", help="valve-stuck: frozen current, mA")
     return ap
 
 
+def _int_auto(text: str) -> int:
+    """An integer in any base Python reads (0x5000); a clean usage error otherwise."""
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
 def _client_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--host", default="127.0.0.1", help="the emulator's address (default 127.0.0.1)")
     ap.add_argument("--port", type=int, required=True, help="the control port the emulator printed")
-    ap.add_argument("--timeout-s", type=float, default=1.0)
+    ap.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
+                    help="how long to wait for the reply, s (default 1)")
 
 
 def _client_main(argv: Sequence[str], cmd: str) -> int:
@@ -249,19 +273,21 @@ def _client_main(argv: Sequence[str], cmd: str) -> int:
             if value is not None:
                 fields[name] = value
     else:
-        ap = argparse.ArgumentParser(prog=f"hydrotrack-emulator can {cmd}")
+        ap = argparse.ArgumentParser(prog=f"hydrotrack-emulator can {cmd}",
+                                     description="clear injected faults" if cmd == "clear" else
+                                     "the CAN face's state (devices, faults, counters) as JSON")
         _client_args(ap)
         if cmd == "clear":
-            ap.add_argument("--axis", default=None)
-            ap.add_argument("--device", choices=ROLES, default=None)
-            ap.add_argument("--kind", default=None)
+            ap.add_argument("--axis", default=None, help="only this axis (default: every axis)")
+            ap.add_argument("--device", choices=ROLES, default=None, help="only this device")
+            ap.add_argument("--kind", default=None, help="only this fault kind")
         a = ap.parse_args(argv)
         fields = {k: getattr(a, k) for k in ("axis", "device", "kind") if cmd == "clear"}
     try:
         reply = request(a.host, a.port, cmd, a.timeout_s, **fields)
     except ControlError as err:
         print(f"hydrotrack-emulator can: {err}", file=sys.stderr)
-        return 1
+        return EXIT_UNREACHABLE
     print(json.dumps(reply.get("faults", reply) if cmd != "status" else reply, indent=None if cmd != "status" else 2))
     return 0
 
