@@ -3,6 +3,7 @@
 import io
 import json
 import logging
+import os
 
 import pytest
 import structlog
@@ -90,3 +91,47 @@ def test_levels():
     expected = "unknown log level 'verbose'; expected one of debug, info, warning, error, critical"
     with pytest.raises(ValueError, match=expected):
         configure_logging("verbose", stream=io.StringIO())
+
+
+@pytest.mark.parametrize("method, prio", [("debug", 7), ("info", 6), ("warning", 4), ("error", 3),
+                                          ("critical", 2), ("exception", 3)])
+def test_journal_lines_carry_the_syslog_priority(method, prio):
+    """journald reads "<N>" at the start of a line as PRIORITY=N (sd-daemon(3)); the JSON after it is intact."""
+    stream = io.StringIO()
+    configure_logging("debug", stream=stream, journal=True)
+    log = get_logger("hydrotrack")
+    try:
+        raise RuntimeError("boom")
+    except RuntimeError:
+        getattr(log, method)("fault", code="sensor_stale")
+    (line,) = stream.getvalue().splitlines()
+    assert line.startswith(f"<{prio}>{{")
+    assert json.loads(line[len(f"<{prio}>"):])["code"] == "sensor_stale"
+
+
+def test_stdlib_records_carry_the_priority_too():
+    stream = io.StringIO()
+    configure_logging("info", stream=stream, journal=True)
+    logging.getLogger("can").error("bus off")
+    logging.getLogger("zenoh").warning("slow")
+    assert [line[:3] for line in stream.getvalue().splitlines()] == ["<3>", "<4>"]
+
+
+def test_the_journal_is_detected_by_its_device_and_inode(tmp_path, monkeypatch):
+    from daemon.service.logging import stream_is_journal
+
+    with open(tmp_path / "journal", "w") as f, open(tmp_path / "other", "w") as g:
+        st = os.fstat(f.fileno())
+        monkeypatch.setenv("JOURNAL_STREAM", f"{st.st_dev}:{st.st_ino}")
+        assert stream_is_journal(f) and not stream_is_journal(g)  # stderr redirected elsewhere: no prefix
+        configure_logging("info", stream=f)
+        get_logger("hydrotrack").error("fault")
+        f.flush()
+        monkeypatch.setenv("JOURNAL_STREAM", "junk")
+        assert not stream_is_journal(f)
+    assert (tmp_path / "journal").read_text().startswith("<3>{")
+    monkeypatch.delenv("JOURNAL_STREAM")
+    plain = io.StringIO()
+    configure_logging("info", stream=plain)
+    get_logger("hydrotrack").error("fault")
+    assert plain.getvalue().startswith("{")  # not the journal: plain JSON, as before
