@@ -266,3 +266,22 @@ def test_without_matplotlib_the_experiment_writes_its_data_and_says_how_to_get_p
     names = {p.name for p in (tmp_path / "o").iterdir()}
     assert {"compare_pd.csv", "compare_afc.csv"} <= names and not any(n.endswith(".png") for n in names)
     assert "pip install 'hydrotrack[plots]'" in cap.err and "Traceback" not in cap.err
+
+
+def test_watch_table_fits_the_terminal_and_shows_faults():
+    from rich.console import Console
+
+    from daemon.net.cli import watch_table
+
+    row = {"state_name": "FAULT", "position_m": 0.1, "desired_position_m": 0.1005, "velocity_m_per_s": 0.0,
+           "current_A": 0.001, "p_head_Pa": 5e6, "p_rod_Pa": 6e6, "force_N": 12.0}
+    tel = {"t_s": 1.5, "tick": 1500, "axes": {"x": row, "y": {**row, "state_name": "ENABLED"}}}
+    status = {"state": "FAULT", "faults": [{"axis": "x", "code": "sensor_stale", "message": "no sample for 20 ms"}]}
+    for width in (60, 140):
+        console = Console(width=width, record=True, force_terminal=True, color_system="truecolor")
+        console.print(watch_table("hydrotrack/line1", tel, status))
+        text = console.export_text(clear=False)
+        assert all(len(line) <= width for line in text.splitlines()), text
+        assert "sensor_stale" in text and "no sample for 20 ms" in text
+        assert "\x1b[" in console.export_text(styles=True)  # in colour
+    assert "100.000" in text and "FAULT" in text
