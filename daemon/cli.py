@@ -131,6 +131,17 @@ def cmd_latency_test(args: argparse.Namespace) -> int:
     return cli_main(args.seconds, args.compare_cyclictest, args.json, busy_wait_s=args.busy_wait_us * 1e-6)
 
 
+def cmd_config_path(args: argparse.Namespace) -> int:
+    from daemon.config_locate import data_dir, locate_config
+
+    if args.packaged:
+        print(data_dir())
+        return OK
+    located = locate_config(args.config)
+    print(located.path if args.quiet_origin else located.describe())
+    return OK
+
+
 def cmd_completion(args: argparse.Namespace) -> int:
     import shtab
 
@@ -217,6 +228,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_experiment_parsers(sub, _add_config, _add_plant)
     add_runtime_parsers(sub, _add_config)
     add_net_parsers(sub, _add_config)
+
+    cp = sub.add_parser("config-path", help="which config file the commands use, and where the packaged ones are",
+                        description="The config file the commands (and `run`) would use, and why: --config, "
+                                    "$HYDROTRACK_CONFIG, /etc/hydrotrack/hydrotrack.toml or the packaged default. "
+                                    "--packaged prints the directory of the packaged files (default configs, "
+                                    "EDS files, the systemd unit).",
+                        epilog="examples:\n  hydrotrack config-path\n"
+                               "  hydrotrack check-config \"$(hydrotrack config-path --packaged)/hardware.example.toml\"")
+    _add_config(cp)
+    cp.add_argument("--packaged", action="store_true", help="print the packaged config directory instead")
+    cp.add_argument("--path-only", dest="quiet_origin", action="store_true",
+                    help="print only the path, not where it came from")
+    cp.set_defaults(func=cmd_config_path)
 
     i = sub.add_parser("install-service", help="write the systemd unit, sysusers.d, tmpfiles.d and /etc config",
                        description="Install this hydrotrack as a systemd service: the unit (ExecStart this "

@@ -16,7 +16,7 @@ class MissingExtra(ImportError):
     """A command needs an optional dependency that is not installed; the message says which extra."""
 
     def __init__(self, module: str, extra: str, what: str) -> None:
-        super().__init__(f"{what} needs {module}, which is not installed: pip install 'hydrotrack[{extra}]'")
+        super().__init__(f"{module} is not installed ({what}); pip install 'hydrotrack[{extra}]'")
         self.module, self.extra, self.what = module, extra, what
 
 
@@ -35,8 +35,9 @@ def optional(module: str, extra: str, what: str) -> ModuleType | None:
     """The module, or None after saying once on stderr what is skipped and how to get it."""
     try:
         return require(module, extra, what)
-    except MissingExtra as exc:
+    except MissingExtra:
         if module not in _warned:
             _warned.add(module)
-            print(f"hydrotrack: skipped: {exc}", file=sys.stderr)
+            print(f"hydrotrack: skipped {what}: {module} is not installed; pip install 'hydrotrack[{extra}]'",
+                  file=sys.stderr)
         return None

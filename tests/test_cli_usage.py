@@ -285,3 +285,18 @@ def test_watch_table_fits_the_terminal_and_shows_faults():
         assert "sensor_stale" in text and "no sample for 20 ms" in text
         assert "\x1b[" in console.export_text(styles=True)  # in colour
     assert "100.000" in text and "FAULT" in text
+
+
+def test_a_command_needing_a_missing_extra_is_a_usage_error_with_the_pip_command(monkeypatch, capsys):
+    import daemon.cli
+    from daemon.extras import require
+
+    def needs_plots(args):
+        require("hydrotrack_no_such_module", "plots", "drawing a recording")
+        return 0
+
+    monkeypatch.setattr(daemon.cli, "cmd_tune", needs_plots)
+    assert main(["tune"]) == exit_codes.USAGE
+    err = capsys.readouterr().err
+    assert "hydrotrack tune: hydrotrack_no_such_module is not installed (drawing a recording)" in err
+    assert "pip install 'hydrotrack[plots]'" in err

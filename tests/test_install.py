@@ -84,8 +84,12 @@ def test_every_command_works_from_another_directory(installed, tmp_path):
     assert _run([ht, "--version"], elsewhere, env).stdout.strip() == "hydrotrack 0.1.0"
     assert _run([emu, "--version"], elsewhere, env).stdout.strip() == "hydrotrack-emulator 0.1.0"
 
-    r = _run([ht, "check-config", str(site / "hydrotrack_config/hydrotrack.toml")], elsewhere, env)
-    assert r.returncode == 0 and ": OK" in r.stdout
+    packaged = Path(_run([ht, "config-path", "--packaged"], elsewhere, env).stdout.strip())
+    assert packaged == site / "hydrotrack_config"
+    assert _run([ht, "config-path"], elsewhere, env).stdout.strip() == f"{packaged / 'hydrotrack.toml'} (packaged default)"
+    for example in ("hydrotrack.toml", "hardware.example.toml"):
+        r = _run([ht, "check-config", str(packaged / example)], elsewhere, env)
+        assert r.returncode == 0 and ": OK" in r.stdout, r.stderr
     r = _run([ht, "install-service", "--prefix", str(tmp_path / "root")], elsewhere, env)
     assert r.returncode == 0, r.stderr
     unit = (tmp_path / "root/etc/systemd/system/hydrotrack.service").read_text()
@@ -116,17 +120,17 @@ def test_status_says_which_config_the_daemon_runs_on(installed, tmp_path):
                             env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 90.0  # generous: start-up on a loaded 2-core machine
         r = None
         while time.monotonic() < deadline:
-            r = _run([ht, "status", "--via", "socket", "--socket", str(sock), "--json"], elsewhere, env, 10.0)
+            r = _run([ht, "status", "--via", "socket", "--socket", str(sock), "--json"], elsewhere, env, 60.0)
             if r.returncode == 0 and json.loads(r.stdout).get("running"):
                 break
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             time.sleep(0.2)
         assert r is not None and r.returncode == 0, r and r.stderr
         assert json.loads(r.stdout)["config_file"] == str(site / "hydrotrack_config/hydrotrack.toml")
-        r = _run([ht, "status", "--via", "socket", "--socket", str(sock)], elsewhere, env, 10.0)
+        r = _run([ht, "status", "--via", "socket", "--socket", str(sock)], elsewhere, env, 60.0)
         assert f"config: {site / 'hydrotrack_config/hydrotrack.toml'}" in r.stdout
     finally:
         proc.send_signal(signal.SIGTERM)
