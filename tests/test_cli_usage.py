@@ -143,9 +143,23 @@ def _parsers(p: argparse.ArgumentParser, path: str = "hydrotrack"):
                 yield from _parsers(sp, f"{path} {name}")
 
 
+def _emulator_parsers():
+    from plant_emulator import cli as ecli
+    from plant_emulator import server
+    from plant_emulator.can_face import server as can_server
+
+    yield "hydrotrack-emulator", ecli.build_parser()
+    yield "hydrotrack-emulator params", ecli.build_params_parser()
+    yield "hydrotrack-emulator bench", ecli.build_bench_parser()
+    yield "hydrotrack-emulator serve", server.build_serve_parser()
+    yield "hydrotrack-emulator fault", server.build_fault_parser()
+    yield "hydrotrack-emulator can", can_server.build_serve_parser()
+    yield "hydrotrack-emulator can fault", can_server.build_fault_parser()
+
+
 def test_every_option_of_every_command_has_help():
     missing = []
-    for path, p in _parsers(build_parser()):
+    for path, p in [*_parsers(build_parser()), *_emulator_parsers()]:
         for a in p._actions:
             if isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)):
                 continue
@@ -168,12 +182,12 @@ def test_run_and_every_experiment_have_a_description_and_an_example():
 
 def test_options_with_a_quantity_name_their_unit():
     """An option that takes seconds, hertz, metres, ... says so in its name and its help."""
-    units = {"_s": ", s", "_hz": "Hz", "_us": "µs", "_ms": "ms"}
+    units = {"_s": ", s", "_hz": "Hz", "_us": "µs", "_ms": "ms", "_ma": "mA", "_pa": "Pa", "_nm": "nm"}
     bad = []
-    for path, p in _parsers(build_parser()):
+    for path, p in [*_parsers(build_parser()), *_emulator_parsers()]:
         for a in p._actions:
             for opt in a.option_strings:
-                stem = opt.lstrip("-").replace("-", "_")
+                stem = opt.lstrip("-").replace("-", "_").lower()
                 for suffix, word in units.items():
                     if stem.endswith("_per_s"):
                         suffix, word = "_per_s", "/s"
