@@ -135,3 +135,31 @@ def test_the_journal_is_detected_by_its_device_and_inode(tmp_path, monkeypatch):
     configure_logging("info", stream=plain)
     get_logger("hydrotrack").error("fault")
     assert plain.getvalue().startswith("{")  # not the journal: plain JSON, as before
+
+
+def test_the_service_prefixes_its_lines_when_stderr_is_the_journal(tmp_path):
+    """``hydrotrack run`` with $JOURNAL_STREAM naming its stderr (as systemd sets it): every line has
+    its priority; with the variable naming another stream it writes plain JSON."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    base = {k: v for k, v in os.environ.items() if not k.startswith(("HYDROTRACK", "JOURNAL_STREAM"))}
+    base["PYTHONPATH"] = str(repo)
+    cmd = [sys.executable, "-m", "daemon.cli", "run", "--duration-s", "0.2", "--set", "zenoh.enabled=false",
+           "--socket", str(tmp_path / "ctl.sock")]
+    out = {}
+    for name in ("journal", "file"):
+        path = tmp_path / f"{name}.log"
+        with open(path, "w") as err:
+            st = os.fstat(err.fileno())
+            stream = f"{st.st_dev}:{st.st_ino}" if name == "journal" else f"{st.st_dev}:{st.st_ino + 1}"
+            r = subprocess.run(cmd, stderr=err, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                               env={**base, "JOURNAL_STREAM": stream}, timeout=120)
+        assert r.returncode == 0, path.read_text()
+        out[name] = path.read_text().splitlines()
+    assert out["journal"] and all(line[:3] in ("<6>", "<4>", "<7>") for line in out["journal"]), out["journal"]
+    starting = next(json.loads(line[3:]) for line in out["journal"] if '"starting"' in line)
+    assert out["journal"][0].startswith("<6>") and starting["config_from"] == "packaged default"
+    assert all(line.startswith("{") for line in out["file"]), out["file"]
