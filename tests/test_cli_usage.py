@@ -314,3 +314,30 @@ def test_a_command_needing_a_missing_extra_is_a_usage_error_with_the_pip_command
     err = capsys.readouterr().err
     assert "hydrotrack tune: hydrotrack_no_such_module is not installed (drawing a recording)" in err
     assert "pip install 'hydrotrack[plots]'" in err
+
+
+# -- one command family, two ways to the daemon ------------------------------------------------------------
+
+def test_the_daemon_verbs_work_via_the_control_socket(tmp_path, capsys):
+    from daemon.config import default_config_path
+    from daemon.runtime.process import daemon_process
+
+    sock = tmp_path / "ctl.sock"
+    via = ["--via", "socket", "--socket", str(sock)]
+    with daemon_process(default_config_path(), sock, extra=["--set", "zenoh.enabled=false"]) as d:
+        capsys.readouterr()
+        assert main(["status", *via, "--json"]) == exit_codes.OK
+        st = json.loads(capsys.readouterr().out)
+        assert st["config_file"] == str(default_config_path()) and set(st["axes"]) == {"x", "y"}
+        assert main(["enable", *via, "--json"]) == exit_codes.OK
+        assert json.loads(capsys.readouterr().out)["ok"] is True
+        assert main(["gains", *via]) == exit_codes.OK and '"k1_mA_per_m"' in capsys.readouterr().out
+        assert main(["target", "0.15", "0.12", *via, "--id", "s1"]) == exit_codes.OK
+        assert "target s1 accepted" in capsys.readouterr().out
+        d.wait_log("in_position", 30.0)
+        assert main(["target", "0.5", "0.12", *via, "--id", "s2"]) == exit_codes.FAILED  # outside the soft limits
+        assert "target s2 rejected" in capsys.readouterr().err
+        assert main(["enable", *via, "--axis", "q"]) == exit_codes.FAILED
+        assert main(["controller", "afc", *via]) == exit_codes.OK
+        assert main(["status", *via]) == exit_codes.OK
+        assert f"config: {default_config_path()}" in capsys.readouterr().out
