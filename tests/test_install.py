@@ -39,11 +39,16 @@ def installed(tmp_path_factory):
     # checkout's can put a deleted module into the wheel, and the checkout gets no build/ either
     src = tmp / "src"
     listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
-                            check=True, capture_output=True).stdout.decode().split("\0")
-    for name in filter(None, listed):
-        if (REPO / name).is_file():
-            (src / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / name, src / name)
+                            capture_output=True)
+    if listed.returncode == 0:
+        for name in filter(None, listed.stdout.decode().split("\0")):
+            if (REPO / name).is_file():
+                (src / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(REPO / name, src / name)
+    else:  # not a git checkout (an unpacked archive): the tree less what builds and runs leave behind
+        shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+            ".venv", ".git", "build", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis", "demo-out",
+            "commissioning-out", "out"))
     wheel_dir = tmp / "wheel"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
                     "-w", str(wheel_dir), str(src)], check=True, capture_output=True, timeout=300)
