@@ -611,4 +611,18 @@ def load_config(path: Path | str | None = None, overrides: list[str] | tuple[str
         raise ConfigError(str(p), [("(syntax)", str(exc))]) from None
     if overrides:
         data = apply_overrides(data, overrides, str(p))
+    _files_beside(data, p.parent)
     return parse_config(data, str(p))
+
+
+#: Config fields that name a file: a relative path is taken beside the config file that names it, so
+#: a config and its Zenoh JSON5 can move together (the packaged example, /etc/hydrotrack).
+_RELATIVE_FILES = (("zenoh", "config_file"), ("zenoh", "client_config_file"))
+
+
+def _files_beside(data: dict[str, Any], base: Path) -> None:
+    for section, key in _RELATIVE_FILES:
+        sec = data.get(section)
+        value = sec.get(key) if isinstance(sec, dict) else None
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            sec[key] = str(base / value)

@@ -7,7 +7,8 @@ Writes, under ``prefix`` (``/`` on the machine, a staging directory in a test or
 - ``etc/sysusers.d/hydrotrack.conf``: the service user and group (``systemd-sysusers``);
 - ``etc/tmpfiles.d/hydrotrack.conf``: /run/hydrotrack and /var/lib/hydrotrack (``systemd-tmpfiles``);
 - ``etc/hydrotrack/hydrotrack.toml``: the packaged example, only if no config is there: an existing
-  machine config is never overwritten.
+  machine config is never overwritten; likewise ``etc/hydrotrack/zenoh.json5``, the Zenoh session
+  file the hardware example names beside itself.
 
 It writes files and prints the commands that follow; it runs none of them, so it needs no systemd
 and, with ``--prefix``, no root.
@@ -24,6 +25,8 @@ from daemon.config_locate import data_dir
 from daemon.exit_codes import FAILED, OK, USAGE
 
 EXAMPLES = {"hardware": "hardware.example.toml", "embedded": "hydrotrack.toml"}
+#: Files an example names beside itself (``daemon.config._RELATIVE_FILES``), installed with it.
+COMPANIONS = {"hardware": ("zenoh.json5",), "embedded": ()}
 UNIT = "hydrotrack.service"
 
 
@@ -65,6 +68,13 @@ def install(prefix: Path, executable: Path | None = None, example: str = "hardwa
             config.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src / EXAMPLES[example], config)
             print(f"wrote {config} (from the packaged {EXAMPLES[example]}: fill in the bus, node ids and mechanics)")
+        for name in COMPANIONS[example]:
+            target = config.parent / name
+            if target.exists():
+                print(f"kept  {target} (never overwritten)")
+            else:
+                shutil.copyfile(src / name, target)
+                print(f"wrote {target} (the Zenoh session: fill in the router and the TLS files)")
     except OSError as err:
         print(f"hydrotrack install-service: {err}", file=sys.stderr)
         return FAILED

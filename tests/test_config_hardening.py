@@ -102,11 +102,15 @@ def test_run_refuses_what_check_config_refuses(capsys):
 
 def test_shipped_configs_pass(tmp_path, capsys):
     assert _check(capsys)[0] == 0
-    # The machine example names /etc/hydrotrack/zenoh.json5: start-up needs that file, so does check-config.
+    # The machine example names zenoh.json5 beside itself (packaged with it, installed with it).
     hw = str(default_config_path().parent / "hardware.example.toml")
+    assert main(["check-config", hw]) == 0
     zconf = tmp_path / "zenoh.json5"
     zconf.write_text('{ mode: "client" }\n')
     assert main(["check-config", hw, "--set", f'zenoh.config_file="{zconf}"']) == 0
+    # A relative path is taken beside the config that names it, not in the working directory.
+    (tmp_path / "machine.toml").write_text('[zenoh]\nconfig_file = "zenoh.json5"\n')
+    assert load_config(tmp_path / "machine.toml").zenoh.config_file == str(zconf)
     assert main(["check-config", hw, "--set", f'zenoh.config_file="{tmp_path}/missing.json5"']) == 2
     assert f"  zenoh.config_file: Zenoh config file {tmp_path}/missing.json5 does not exist" in capsys.readouterr().err
 
