@@ -130,6 +130,27 @@ class Safety(_Strict):
                                  "moves at the planning limits took it no lower than 5.4 MPa)")
     pressure_fault_time_s: float = Field(0.020, ge=0, description="how long a pressure may be out of range before the fault")
     valve_saturation_time_s: float = Field(0.25, gt=0, description="current at its limit for this long while enabled: fault")
+    # Motion plausibility (fault position_motion_mismatch; the derivation of every default from the
+    # plant's valve and cylinder is in daemon/runtime/safety.py, "Motion plausibility").
+    motion_current_mA: float = Field(
+        2.5, gt=0, le=100.0, description="valve current beyond which a rod that is not stalled must move: the "
+                                         "valve's lap + torque-motor play (2.14 mA here; quasi-static test 2.2 mA) "
+                                         "with margin")
+    motion_flow_gain_m_per_s_per_A: float = Field(
+        6.5, gt=0, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
+                                          "chamber holds at least stall_drain_pressure_Pa (orifice flow, eqs. 2-3)")
+    stall_drain_pressure_Pa: float = Field(
+        1.0e6, gt=0, le=50.0e6, description="draining chamber below this: the rod may be stalled (end stop, load); "
+                                            "with the other chamber at pressure_sum_min_Pa or more: an end-stop pattern")
+    frozen_travel_counts: int = Field(
+        8, ge=2, le=1000, description="commanded travel (sensor counts) with not one count of measured motion: fault")
+    frozen_time_s: float = Field(
+        0.010, gt=0, le=1.0, description="and no count for at least this long (command transport, spool lag, "
+                                         "breakaway) before the fault")
+    end_stop_pattern_time_s: float = Field(
+        0.020, ge=0, le=1.0, description="end-stop pressure pattern this long while the sensor reads mid-stroke: fault")
+    end_stop_zone_m: float = Field(
+        0.002, ge=0, le=0.05, description="within this of a stroke end the end-stop pattern is explained by the end stop")
 
 
 class AxisConfig(_Strict):
@@ -147,6 +168,14 @@ class AxisConfig(_Strict):
     def _limits_in_stroke(self) -> AxisConfig:
         if self.limits.soft_min_m < 0 or self.limits.soft_max_m > self.mechanics.stroke_m:
             raise ValueError("soft limits must lie inside [0, mechanics.stroke_m]")
+        return self
+
+    @model_validator(mode="after")
+    def _motion_check_reachable(self) -> AxisConfig:
+        # Beyond the rated current the controller never commands: the motion check would be off.
+        if self.safety.motion_current_mA >= self.valve.rated_current_mA:
+            raise ValueError("safety.motion_current_mA must be below valve.rated_current_mA "
+                             "(the motion plausibility check would never run)")
         return self
 
 

@@ -224,7 +224,8 @@ def test_sensor_and_device_faults_latch_and_output_is_safe_in_the_same_tick(cfg,
         b.inner.read()[0].device_fault = ""  # the embedded backend never sets these: clear by hand
         b.inner.read()[0].valve_failsafe = False
         frozen.clear()
-        ticks(d, 2)
+        # A reset is judged on fresh evidence: the pressures back in range for the time filter's time.
+        ticks(d, round(cfg.axes["x"].safety.pressure_fault_time_s / cfg.sample_period_s) + 2)
         r = command(d, "reset")
         assert r.ok, r.reason
         assert d.loop.slots[0].state == AxisState.DISABLED
@@ -286,6 +287,11 @@ def test_link_lost_faults_every_axis_and_calls_safe(cfg):
     r = command(d, "reset")
     assert not r.ok and "link" in r.reason
     b.fail_read = False
+    # The link is back, but a reset is judged on fresh evidence: the time-filtered pressure check
+    # starts again after the gap and must see the pressures in range for its whole time first.
+    r = command(d, "reset")
+    assert not r.ok and "pressure_range" in r.reason and "fresh samples" in r.reason, r.reason
+    ticks(d, round(cfg.axes["x"].safety.pressure_fault_time_s / cfg.sample_period_s))
     assert command(d, "reset").ok
     d.close()
 

@@ -23,6 +23,7 @@ class FaultCode(enum.IntEnum):
     VALVE_FAILSAFE = 9
     HAL_DEVICE = 10
     STARTUP = 11
+    POSITION_MOTION_MISMATCH = 12
 
     @property
     def label(self) -> str:
@@ -42,6 +43,7 @@ _MESSAGES = {
     FaultCode.VALVE_FAILSAFE: "valve amplifier went fail-safe on its own (its command watchdog or a valve fault)",
     FaultCode.HAL_DEVICE: "device fault reported by the HAL: {detail}",
     FaultCode.STARTUP: "no good samples within {a:.1f} s of start-up",
+    FaultCode.POSITION_MOTION_MISMATCH: "position does not match the valve's flow: {detail}",
 }
 
 # Sub-reasons recorded as the ``a`` value for codes whose detail is categorical.
@@ -53,6 +55,19 @@ PRESSURE_INVALID_ROD = 2.0
 PRESSURE_OUT_HEAD = 3.0     # b: the head pressure in Pa
 PRESSURE_OUT_ROD = 4.0      # b: the rod pressure in Pa
 PRESSURE_SUPPLY_LOST = 5.0  # b: p_head + p_rod in Pa
+PRESSURE_SETTLING = 6.0     # reset refused: in range for only b s of fresh samples (b < pressure_fault_time_s)
+MISMATCH_FROZEN = 1.0             # b: the signed travel the valve's flow must have caused, in m
+MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
+MISMATCH_END_STOP_RETRACTED = 3.0
+
+#: Stated bounds of ``position_motion_mismatch`` (derivation: daemon/runtime/safety.py, "Motion
+#: plausibility"; measured by tests/test_supervision_motion.py). Detection: after the valve current
+#: has exceeded the motion threshold by 10 mA or more, within frozen_time_s (10 ms) + 2 samples of
+#: transport, with slack for a loaded machine. True-rod travel until the valve is safe: at most the
+#: no-load speed at rated current (0.5 m/s) over that time plus the spool's closing (5 ms), plus
+#: 2.2 x frozen_travel_counts (0.2 mm) for the flow gain the check under-counts: 9.9 mm.
+MOTION_MISMATCH_DETECTION_BOUND_S = 0.050
+MOTION_MISMATCH_TRAVEL_BOUND_M = 0.010
 
 
 def _implausible(a: float, b: float) -> str:
@@ -72,7 +87,19 @@ def _pressure(a: float, b: float) -> str:
         return f"head pressure {b / 1e6:.2f} MPa out of range"
     if a == PRESSURE_OUT_ROD:
         return f"rod pressure {b / 1e6:.2f} MPa out of range"
+    if a == PRESSURE_SETTLING:
+        return (f"in range for only {b * 1e3:.1f} ms of fresh samples, less than the check's time filter: "
+                "no evidence yet that the condition cleared")
     return f"p_head + p_rod = {b / 1e6:.2f} MPa: supply pressure lost"
+
+
+def _mismatch(a: float, b: float) -> str:
+    if a == MISMATCH_FROZEN:
+        return (f"not one sensor count of motion while the valve's flow must have moved the rod "
+                f"{b * 1e3:+.3f} mm (frozen position sensor or runaway)")
+    end = "extended" if a == MISMATCH_END_STOP_EXTENDED else "retracted"
+    return (f"the chamber pressures show the rod held against the {end} end stop while the sensor "
+            f"reads {b * 1e3:.3f} mm (frozen position sensor or a stall mid-stroke)")
 
 
 def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail: str = "") -> str:
@@ -82,6 +109,8 @@ def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail:
         detail = _implausible(a, b)
     elif code is FaultCode.PRESSURE_RANGE:
         detail = _pressure(a, b)
+    elif code is FaultCode.POSITION_MOTION_MISMATCH:
+        detail = _mismatch(a, b)
     template = _MESSAGES.get(code, code.label)
     return template.format(a=a, b=b, a_ms=a * 1e3, b_ms=b * 1e3, a_mm=a * 1e3, b_mm=b * 1e3, a_mA=a * 1e3,
                            detail=detail or "no detail")

@@ -31,7 +31,7 @@ from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
-from daemon.runtime.faults import FaultCode
+from daemon.runtime.faults import FaultCode, fault_message
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
@@ -89,7 +89,7 @@ class ControlLoop:
         self.period_s = cfg.sample_period_s
         self.slots = tuple(
             AxisSlot(i, name, AxisControl(name, cfg.axes[name], cfg.sample_period_s, kind),
-                     AxisSafety(cfg.axes[name], backend.calibration(name)))
+                     AxisSafety(cfg.axes[name], backend.calibration(name), cfg.sample_period_s))
             for i, name in enumerate(backend.axes))
         self.commands = [s.command for s in self.slots]
         self.telemetry = telemetry or TelemetryRing(backend.axes, cfg.loop.telemetry_rows)
@@ -189,6 +189,7 @@ class ControlLoop:
             c.seq += 1
             if state == _FAULT:
                 ctrl.position_m = s.position_m
+                slot.safety.observe(s, t_s)  # the evidence a reset is judged on runs on while latched
                 continue
             safety = slot.safety
             code = safety.check_sensors(s, t_s)
@@ -378,10 +379,12 @@ class ControlLoop:
             return
         s = samples[slot.index]
         safety = slot.safety
-        safety.reset(t_s)
-        code = safety.check_sensors(s, t_s)
-        if code or not s.seq >= 0:
-            refused.append(f"{slot.name}: fault condition persists ({FaultCode(code or slot.fault_code).label})")
+        # Fresh evidence, not one sample: the pressures' time-filtered state (kept up while in
+        # FAULT), a new and plausible position. While it says the condition persists: refused.
+        code = safety.check_reset(s, t_s)
+        if code:
+            refused.append(f"{slot.name}: fault condition persists ({FaultCode(code).label}: "
+                           f"{fault_message(code, safety.a, safety.b, safety.detail)})")
             self.events.record(_EV_RESET, t_s, slot.index, 0, 0, safety.a, safety.b)
             return
         slot.fault_code = 0

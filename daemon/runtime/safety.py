@@ -14,6 +14,65 @@ others fault on the first sample that shows them, because the device itself flag
 physical motion explains them. On a fault, ``a`` and ``b`` hold the two values the message
 template of ``faults.py`` needs; ``detail`` a device's own reason string. Nothing here allocates
 beyond floats, and nothing formats strings.
+
+Motion plausibility (``check_motion``, fault ``position_motion_mismatch``)
+---------------------------------------------------------------------------
+A frozen position sensor (or one that lags the rod) lets the loop drive the valve open while the
+measured position stands still: the true rod runs away. A valve-and-sensor axis cannot see the rod
+any other way, but the valve's flow and the chamber pressures say what the rod must be doing:
+
+(a)+(c) *Commanded travel without a count.* Beyond the valve's motion threshold, flow goes
+    somewhere: into the rod's motion, or (rod stalled) into compressing the oil, which drives the
+    draining chamber to tank within milliseconds. So while the draining chamber (rod side when
+    extending, i > 0; head side when retracting) holds at least ``p_d = stall_drain_pressure_Pa``,
+    the rod is not stalled and moves at least ``v >= Kv_min * (|i| - i_m)``. The check integrates
+    that least travel from the last change of the sensor by one count; more than
+    ``frozen_travel_counts`` counts, with no count for ``frozen_time_s``, is the fault.
+(b) *End-stop pattern mid-stroke.* One chamber at tank (below ``p_d``), the other towards supply
+    (``pressure_sum_min_Pa`` or more): the rod is held against an end stop (or a load of that size),
+    so the sensor must read within ``end_stop_zone_m`` of that end. Held for
+    ``end_stop_pattern_time_s`` while it does not: the fault. This catches a runaway that (a) missed
+    (currents under i_m, a drain pressure under p_d) once it reaches the stop, and the valve held
+    open against it.
+
+The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and the axis config:
+
+* ``i_m = motion_current_mA = 2.5 mA``: the spool's lap (4 % of 35.7 mA = 1.43 mA) plus the torque
+  motor's play (2 % = 0.71 mA) is 2.14 mA of current that opens nothing (the quasi-static test moves
+  the rod from ~2.2 mA). The 0.36 mA margin is at least 5 mm/s of real flow beyond what the check
+  counts, far more than the leakage can take without motion (the valve's null and the piston's
+  leakage, 1e-12 m^3/s/Pa, over the <= 0.6 MPa shift that holding against static friction needs:
+  0.6 mm/s of travel).
+* ``Kv_min = motion_flow_gain_m_per_s_per_A = 6.5 (m/s)/A``: eqs. 2-3 give the draining land's flow
+  ``Q = K e sqrt(p_drain)`` with ``K = Q_rated / sqrt(dp_rated / 2) = 5e-4 / sqrt(3.5e6)
+  = 2.67e-7 m^3/s/sqrt(Pa)`` and the opening ``e = (|i| - i_lap) / ((1 - lap) i_rated)``, 29.2 /A.
+  At ``p_drain = p_d = 1 MPa`` (laminar regularisation: 1 % less) the rod speed ``Q / A`` is
+  6.77 (m/s)/A with the head side draining (A_h = 1.140e-3 m^2, the worse of the two) and 8.2 with
+  the rod side; rounded down to 6.5. A free rod drains at 3-3.7 MPa: its speed is 13-14.5 (m/s)/A,
+  about 2.2 times what the check counts.
+* ``p_d = 1 MPa``: a free rod's draining chamber sits at 3.1 MPa (extending) or 3.7 MPa
+  (retracting) with no load, and stays above 1 MPa up to an opposing load of ~5 kN (extending
+  ``p_r = (Ps - F / A_h) / 2.29``, retracting ``p_h = 0.53 (Ps - F / A_r)``); friction and the
+  inertia of the planned moves (<= 350 N + 22 kg * 6 m/s^2) are a tenth of that. At a stall it
+  falls to tank within a few ms.
+* ``frozen_travel_counts = 8`` (0.2 mm): a rod held by static friction absorbs flow into oil
+  compression until the force has changed by up to 2 F_s = 700 N; at the softest point (mid-stroke)
+  the hydraulic stiffness ``beta (A_h^2 / V_h + A_r^2 / V_r)`` is 8.4e6 N/m, so 83 um (3.3 counts)
+  of commanded travel can pass before a count moves. 8 counts leave 2.4 times that.
+* ``frozen_time_s = 10 ms``: a current step shows in the sensor only after the command's transport
+  (1-2 samples on the emulator and CAN paths), the spool's lag (120 Hz, zeta 0.7: 1.9 ms) and the
+  breakaway above: ~4-5 ms. Until then no count is no evidence.
+
+Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m, the fault comes
+after ``max(frozen_time_s, frozen_travel / (Kv_min (|i| - i_m)))`` of sample time; for the currents
+a runaway draws (> 10 mA) that is the 10 ms floor, plus a sample of latency. True-rod travel before
+the valve is safe: ``v_max (frozen_time_s + 2 samples + 5 ms spool closing) + (Kv_true / Kv_min)
+frozen_travel``: at the valve's no-load speed at rated current, 0.5 m/s, 9.9 mm; at the 0.2 m/s of
+the 2 mm step that showed the defect, 4.2 mm.
+
+The statistics are integrated in *sample* time (new samples only, gaps clipped to two periods), so
+a stalled link or a late emulator makes them grow no faster than the plant moves. The tick cost is a
+dozen float operations and no allocation.
 """
 
 from __future__ import annotations
@@ -34,7 +93,9 @@ _PRESSURE = int(FaultCode.PRESSURE_RANGE)
 _SATURATED = int(FaultCode.VALVE_SATURATED)
 _FAILSAFE = int(FaultCode.VALVE_FAILSAFE)
 _DEVICE = int(FaultCode.HAL_DEVICE)
+_MISMATCH = int(FaultCode.POSITION_MOTION_MISMATCH)
 _RANGE_MARGIN_M = 0.010  # a reading this far outside the stroke is not a position at all
+_MAX_GAP_PERIODS = 2.0   # a sample gap counts as at most this many periods of motion (see check_motion)
 
 
 class AxisSafety:
@@ -42,9 +103,17 @@ class AxisSafety:
                  "range_min_m", "range_max_m", "following_error_m", "following_error_time_s",
                  "p_min_Pa", "p_max_Pa", "p_sum_min_Pa", "pressure_time_s", "saturation_time_s",
                  "last_seq", "last_new_s", "prev_x_m", "prev_t_s", "have_prev",
-                 "pressure_since_s", "following_since_s", "saturated_since_s", "a", "b", "detail")
+                 "pressure_since_s", "pressure_ok_since_s", "pressure_why", "pressure_value",
+                 "following_since_s", "saturated_since_s", "a", "b", "detail",
+                 # motion plausibility: parameters
+                 "m_current_A", "m_current_max_A", "m_gain_m_per_s_per_A", "m_drain_min_Pa",
+                 "m_travel_max_m", "m_time_min_s", "m_count_m", "m_pattern_time_s", "m_end_lo_m",
+                 "m_end_hi_m", "m_max_gap_s",
+                 # motion plausibility: state
+                 "m_ref_x_m", "m_travel_m", "m_still_s", "m_seq", "m_t_s", "m_current_prev_A",
+                 "m_pattern_since_s", "peak_travel_ratio", "peak_trip_ratio", "peak_pattern_s")
 
-    def __init__(self, cfg: AxisConfig, cal: AxisCalibration) -> None:
+    def __init__(self, cfg: AxisConfig, cal: AxisCalibration, sample_period_s: float = 0.001) -> None:
         s, lim = cfg.safety, cfg.limits
         self.stale_timeout_s = s.stale_timeout_s
         self.max_speed_m_per_s = s.max_speed_m_per_s
@@ -58,21 +127,53 @@ class AxisSafety:
         self.p_min_Pa, self.p_max_Pa, self.p_sum_min_Pa = s.pressure_min_Pa, s.pressure_max_Pa, s.pressure_sum_min_Pa
         self.pressure_time_s = s.pressure_fault_time_s
         self.saturation_time_s = s.valve_saturation_time_s
+        self.m_current_A = s.motion_current_mA * 1e-3
+        self.m_current_max_A = cfg.valve.rated_current_mA * 1e-3  # the spool's opening ends at its stops
+        self.m_gain_m_per_s_per_A = s.motion_flow_gain_m_per_s_per_A
+        self.m_drain_min_Pa = s.stall_drain_pressure_Pa
+        self.m_travel_max_m = s.frozen_travel_counts * cal.position_resolution_m
+        self.m_time_min_s = s.frozen_time_s
+        self.m_count_m = 0.5 * cal.position_resolution_m  # a change by one count (half a quantum: float-safe)
+        self.m_pattern_time_s = s.end_stop_pattern_time_s
+        self.m_end_lo_m = s.end_stop_zone_m
+        self.m_end_hi_m = cfg.mechanics.stroke_m - s.end_stop_zone_m
+        self.m_max_gap_s = _MAX_GAP_PERIODS * sample_period_s
+        # Largest ratio of each motion statistic to its fault threshold seen while controlled (benches,
+        # tests: the false-trip margin of normal moves). Floats, one compare a tick.
+        self.peak_travel_ratio = 0.0  # commanded travel / frozen travel, whatever the time
+        self.peak_trip_ratio = 0.0    # min(travel ratio, still time / frozen_time_s): the fault at 1
+        self.peak_pattern_s = 0.0     # longest end-stop pattern mid-stroke
         self.a = self.b = 0.0
         self.detail = ""
+        self.pressure_since_s = -1.0
+        self.pressure_ok_since_s = 0.0
+        self.pressure_why = self.pressure_value = 0.0
         self.reset(0.0)
 
     def reset(self, t_s: float) -> None:
-        """Forget history (start-up, fault reset): the next sample is judged on its own."""
+        """Forget history (start-up, fault reset): the next sample is judged on its own.
+
+        The pressure evidence (how long the pressures have been in or out of range) is kept: it is
+        maintained in every state, FAULT included (``observe``), and a reset is judged on it."""
         self.last_seq = -1
         self.last_new_s = t_s
         self.have_prev = False
         self.prev_x_m = self.prev_t_s = 0.0
-        self.pressure_since_s = self.following_since_s = self.saturated_since_s = -1.0
+        self.following_since_s = self.saturated_since_s = -1.0
+        self.restart_motion()
 
     def restart_control(self) -> None:
         """An axis just enabled: the control checks start afresh."""
         self.following_since_s = self.saturated_since_s = -1.0
+        self.restart_motion()
+
+    def restart_motion(self) -> None:
+        self.m_ref_x_m = 0.0
+        self.m_seq = -1           # no reference sample yet: the next new one becomes it
+        self.m_t_s = 0.0
+        self.m_travel_m = self.m_still_s = 0.0
+        self.m_current_prev_A = 0.0
+        self.m_pattern_since_s = -1.0
 
     def _fault(self, code: int, a: float, b: float) -> int:
         self.a, self.b = a, b
@@ -125,12 +226,55 @@ class AxisSafety:
             why, value = F.PRESSURE_SUPPLY_LOST, p_h + p_r
         else:
             self.pressure_since_s = -1.0
+            if self.pressure_ok_since_s < 0.0:
+                self.pressure_ok_since_s = t_s
             return _NONE
+        self.pressure_ok_since_s = -1.0
+        self.pressure_why, self.pressure_value = why, value
         if self.pressure_since_s < 0.0:
             self.pressure_since_s = t_s
         if t_s - self.pressure_since_s >= self.pressure_time_s:
             return self._fault(_PRESSURE, why, value)
         return _NONE
+
+    def observe(self, s: SensorSample, t_s: float) -> None:
+        """While the axis is in FAULT: keep the evidence a reset is judged on, fault nothing.
+
+        Freshness (the newest sample's arrival) and the time-filtered pressure state run on as in
+        ``check_sensors``, so a reset sees whether the pressures have been back in range for
+        ``pressure_fault_time_s``, not just one sample's worth."""
+        if s.seq == self.last_seq:
+            return
+        if t_s - self.last_new_s > self.stale_timeout_s:
+            self.pressure_ok_since_s = -1.0  # a gap in the evidence: it starts again with this sample
+        self.last_seq = s.seq
+        self.last_new_s = t_s
+        if s.p_head_valid and s.p_rod_valid:
+            self._check_pressure_range(s.p_head_Pa, s.p_rod_Pa, t_s)
+        else:
+            self.pressure_ok_since_s = -1.0
+            self.pressure_since_s = -1.0
+            self.pressure_why = F.PRESSURE_INVALID_HEAD if not s.p_head_valid else F.PRESSURE_INVALID_ROD
+            self.pressure_value = 0.0
+
+    def check_reset(self, s: SensorSample, t_s: float) -> int:
+        """May a FAULT be reset now? 0, or the code of the condition that persists (``a``/``b`` set).
+
+        Judged on fresh evidence: a sample newer than the stale time-out, a position the sensor calls
+        valid and in range, no device fault, and pressures in range for ``pressure_fault_time_s``
+        (the same time filter the tick's check uses, kept up while in FAULT by ``observe``). Forgets
+        the position history when it passes: the next sample is judged on its own."""
+        self.observe(s, t_s)
+        age = t_s - self.last_new_s
+        if s.seq < 0 or age > self.stale_timeout_s:
+            return self._fault(_STALE, age, self.stale_timeout_s)
+        if self.pressure_ok_since_s < 0.0:
+            return self._fault(_PRESSURE, self.pressure_why, self.pressure_value)
+        if t_s - self.pressure_ok_since_s < self.pressure_time_s:
+            # In range, but for less than the filter's time: not yet evidence that it cleared.
+            return self._fault(_PRESSURE, F.PRESSURE_SETTLING, t_s - self.pressure_ok_since_s)
+        self.reset(t_s)
+        return self.check_sensors(s, t_s)  # this sample's pressures were judged in range just above
 
     def check_control(self, s: SensorSample, ctrl: AxisControl, t_s: float) -> int:
         """Following error, saturation, amplifier fail-safe: only while the axis is controlled."""
@@ -154,4 +298,71 @@ class AxisSafety:
                 return self._fault(_SATURATED, ctrl.current_A if ctrl.current_A > 0 else -ctrl.current_A, lasted)
         else:
             self.saturated_since_s = -1.0
+        return self.check_motion(s, ctrl.current_A)
+
+    def check_motion(self, s: SensorSample, current_A: float) -> int:
+        """Motion plausibility (module docstring): commanded travel without a count, or an end-stop
+        pressure pattern mid-stroke. ``current_A`` is this tick's command; the travel is judged on
+        the one that acted on the plant since the previous sample."""
+        i = self.m_current_prev_A
+        self.m_current_prev_A = current_A
+        seq = s.seq
+        if seq == self.m_seq:
+            return _NONE  # nothing new measured: no evidence either way
+        x = s.position_m
+        if self.m_seq < 0:
+            self.m_seq, self.m_t_s, self.m_ref_x_m = seq, s.t_s, x
+            return _NONE
+        dt = s.t_s - self.m_t_s
+        if dt > self.m_max_gap_s:
+            dt = self.m_max_gap_s  # a gap: the plant behind it stepped no more than this, maybe less
+        elif dt < 0.0:
+            dt = 0.0
+        self.m_seq, self.m_t_s = seq, s.t_s
+        p_h, p_r = s.p_head_Pa, s.p_rod_Pa
+        # (b) end-stop pattern: one chamber at tank, the other towards supply, not at that end.
+        pattern = False
+        if p_r < self.m_drain_min_Pa and p_h >= self.p_sum_min_Pa:
+            pattern = x < self.m_end_hi_m   # pushed towards the extended end (x = stroke)
+        elif p_h < self.m_drain_min_Pa and p_r >= self.p_sum_min_Pa:
+            pattern = x > self.m_end_lo_m   # pushed towards the retracted end (x = 0)
+        if pattern:
+            if self.m_pattern_since_s < 0.0:
+                self.m_pattern_since_s = s.t_s
+            lasted = s.t_s - self.m_pattern_since_s
+            if lasted > self.peak_pattern_s:
+                self.peak_pattern_s = lasted
+            if lasted >= self.m_pattern_time_s:
+                return self._fault(_MISMATCH, F.MISMATCH_END_STOP_EXTENDED if p_h > p_r
+                                   else F.MISMATCH_END_STOP_RETRACTED, x)
+        else:
+            self.m_pattern_since_s = -1.0
+        # (a)+(c) travel the valve's flow must have caused, since the sensor last moved by a count.
+        d = x - self.m_ref_x_m
+        if d >= self.m_count_m or d <= -self.m_count_m:
+            self.m_ref_x_m = x
+            self.m_travel_m = self.m_still_s = 0.0
+            return _NONE
+        self.m_still_s += dt
+        if i > 0.0:
+            mag, p_drain = i, p_r
+        else:
+            mag, p_drain = -i, p_h
+        if mag > self.m_current_max_A:
+            mag = self.m_current_max_A
+        excess = mag - self.m_current_A
+        if excess > 0.0 and p_drain >= self.m_drain_min_Pa:
+            step = self.m_gain_m_per_s_per_A * excess * dt
+            self.m_travel_m += step if i > 0.0 else -step
+        travel = self.m_travel_m if self.m_travel_m >= 0.0 else -self.m_travel_m
+        ratio = travel / self.m_travel_max_m
+        if ratio > self.peak_travel_ratio:
+            self.peak_travel_ratio = ratio
+        still = self.m_still_s / self.m_time_min_s
+        if still < ratio:
+            ratio = still
+        if ratio > self.peak_trip_ratio:
+            self.peak_trip_ratio = ratio
+        if travel >= self.m_travel_max_m and self.m_still_s >= self.m_time_min_s:
+            return self._fault(_MISMATCH, F.MISMATCH_FROZEN, self.m_travel_m)
         return _NONE
