@@ -14,7 +14,8 @@ position dropout       sensor_implausible 10 ms (the next sample; slack for a lo
 position spikes        sensor_implausible 10 ms (p = 1: the next sample)
 pressure open circuit  pressure_range     10 ms (the next sample)
 link loss 100 %        sensor_stale       30 ms (the default config's 20 ms stale time-out + transport)
-supply pressure loss   pressure_range     350 ms (at rest the chambers drain slowly: ~200 ms measured)
+supply pressure loss   pressure_range     350 ms (at rest the chambers drain slowly: ~200 ms measured);
+                                          reset refused while lost (tested below)
 valve stuck at 3 mA    following_error or 500 ms (the axis creeps against a saturated loop:
                        valve_saturated    5 mm window or 250 ms at the current limit)
 emulator killed        stale / link lost  50 ms
@@ -170,13 +171,57 @@ def test_each_injected_fault_gives_fault_and_safe_output_within_its_bound(rig, k
     time.sleep(0.02)  # a link-loss fault dropped the disabled commands too: let the next ones arrive
     status = emu_request(emu.host, emu.port, "status", 2.0)
     assert status["cmd_enable"] == [False, False]
-    # Latched until reset; after the fault is cleared, reset and enable work again.
+    # Latched until reset; after the fault is cleared, reset and enable work again (once the
+    # evidence is fresh: after a supply loss the chambers refill through the closed valve's
+    # leakage, and reset waits for the pressures to be in range for the check's time filter).
     time.sleep(0.05)
     assert wait_state(d, "FAULT", 1.0)
-    r = d.request("reset")
+    r = reset_when_accepted(d, 5.0)
     assert r["ok"], r
     assert d.request("enable")["ok"]
     wait_state(d, "ENABLED")
+
+
+def reset_when_accepted(d, timeout_s: float) -> dict:
+    """``reset`` until it is accepted (or ``timeout_s``); the last reply."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        r = d.request("reset")
+        if r["ok"] or time.monotonic() > deadline:
+            return r
+        time.sleep(0.02)
+
+
+def test_reset_after_supply_loss_is_refused_while_lost_and_holds_once_accepted(rig):
+    """Issue 10, defect 8: reset answered ok:true during a supply loss and the axis faulted again.
+
+    Reset judges the condition on fresh evidence, the time-filtered pressure state the tick keeps
+    up even in FAULT: refused with the reason while the supply is lost; accepted only once the
+    pressures have been back in range for the filter's time, and then the axis stays healthy."""
+    emu, d, _ = rig
+    assert d.request("enable")["ok"]
+    wait_state(d, "ENABLED")
+    inject(emu, "supply_loss", "x", pressure_Pa=0.0)
+    st = wait_state(d, "FAULT", 3.0)
+    assert {f["axis"]: f["code"] for f in st["faults"]}.get("x") in ("pressure_range", "following_error"), st
+    for _ in range(5):  # for 0.5 s, while the supply stays lost: refused, with the reason
+        r = d.request("reset")
+        assert not r["ok"], r
+        assert "x: fault condition persists (pressure_range" in r["error"] and "supply pressure lost" in r["error"], r
+        time.sleep(0.1)
+    assert wait_state(d, "FAULT", 1.0)["axes"]["x"]["state"] == "FAULT"
+    emu_request(emu.host, emu.port, "clear", 2.0)
+    t_clear = time.monotonic()
+    r = reset_when_accepted(d, 5.0)
+    assert r["ok"], r
+    print(f"\nsupply restored: reset accepted {(time.monotonic() - t_clear) * 1e3:.0f} ms after the clear")
+    n_faults = len(d.events("fault"))
+    assert d.request("enable")["ok"]
+    wait_state(d, "ENABLED")
+    time.sleep(1.0)  # no fault again (the lie re-faulted within 200 ms)
+    st = d.request("status")
+    assert st["state"] == "ENABLED" and st["faults"] == [], st
+    assert len(d.events("fault")) == n_faults
 
 
 def test_emulator_killed_faults_the_daemon_safe(tmp_path):
