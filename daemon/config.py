@@ -148,7 +148,8 @@ class Safety(_Strict):
         0.010, gt=0, le=1.0, description="and no count for at least this long (command transport, spool lag, "
                                          "breakaway) before the fault")
     end_stop_pattern_time_s: float = Field(
-        0.020, ge=0, le=1.0, description="end-stop pressure pattern this long while the sensor reads mid-stroke: fault")
+        0.050, ge=0, le=1.0, description="end-stop pressure pattern this long while the sensor reads mid-stroke: fault "
+                                         "(AFC with a 60 kg payload in real time shows it for up to 12 ms)")
     end_stop_zone_m: float = Field(
         0.002, ge=0, le=0.05, description="within this of a stroke end the end-stop pattern is explained by the end stop")
 

@@ -61,7 +61,16 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
   of commanded travel can pass before a count moves. 8 counts leave 2.4 times that.
 * ``frozen_time_s = 10 ms``: a current step shows in the sensor only after the command's transport
   (1-2 samples on the emulator and CAN paths), the spool's lag (120 Hz, zeta 0.7: 1.9 ms) and the
-  breakaway above: ~4-5 ms. Until then no count is no evidence.
+  breakaway above: ~4-5 ms. At a reversal (the AFC limit cycle, ±1.3 mm at 16 Hz) the reading
+  dwells within one count for ~4 ms while the current already drives the other way, and the flow
+  goes into stopping the mass: the travel alone then exceeds its threshold (up to 1.9 times with a
+  60 kg payload), the time does not. Until then no count is no evidence.
+* ``end_stop_pattern_time_s = 50 ms``: normal moves show the pattern (a chamber under p_d, the
+  other over 4 MPa) for at most 12 ms (AFC, 60 kg payload, real time); by the time (b) matters the
+  rod is at its stop and travels no further, so the longer filter costs no travel.
+
+Measured worst ratios over normal moves (``python -m bench supervision``): frozen check 0.40 of
+its threshold (lockstep, AFC, 60 kg), 0.30 in real time; end-stop pattern 12 ms of 50 ms.
 
 Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m, the fault comes
 after ``max(frozen_time_s, frozen_travel / (Kv_min (|i| - i_m)))`` of sample time; for the currents
@@ -96,6 +105,7 @@ _DEVICE = int(FaultCode.HAL_DEVICE)
 _MISMATCH = int(FaultCode.POSITION_MOTION_MISMATCH)
 _RANGE_MARGIN_M = 0.010  # a reading this far outside the stroke is not a position at all
 _MAX_GAP_PERIODS = 2.0   # a sample gap counts as at most this many periods of motion (see check_motion)
+_EPS_S = 1e-9            # sums of sample periods in float fall short of a whole time by ~1e-18 s per sample
 
 
 class AxisSafety:
@@ -132,9 +142,9 @@ class AxisSafety:
         self.m_gain_m_per_s_per_A = s.motion_flow_gain_m_per_s_per_A
         self.m_drain_min_Pa = s.stall_drain_pressure_Pa
         self.m_travel_max_m = s.frozen_travel_counts * cal.position_resolution_m
-        self.m_time_min_s = s.frozen_time_s
+        self.m_time_min_s = s.frozen_time_s - _EPS_S
         self.m_count_m = 0.5 * cal.position_resolution_m  # a change by one count (half a quantum: float-safe)
-        self.m_pattern_time_s = s.end_stop_pattern_time_s
+        self.m_pattern_time_s = s.end_stop_pattern_time_s - _EPS_S
         self.m_end_lo_m = s.end_stop_zone_m
         self.m_end_hi_m = cfg.mechanics.stroke_m - s.end_stop_zone_m
         self.m_max_gap_s = _MAX_GAP_PERIODS * sample_period_s
