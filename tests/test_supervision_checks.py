@@ -120,10 +120,10 @@ def test_stale_samples_accumulate_nothing_and_gaps_are_clipped(cfg):
         assert f.step(0.030, new=False) == 0
     assert f.safety.m_travel_m == 0.0
     f = Feed(cfg)
-    f.s.t_s += 0.100  # a 100 ms gap before the next sample counts as two periods of motion
+    f.s.t_s += 0.100  # a 100 ms gap before the next sample counts as one period of motion
     f.step(0.030)
     f.step(0.030)
-    assert f.safety.m_still_s == pytest.approx(0.002 + 0.001)
+    assert f.safety.m_still_s == pytest.approx(0.001 + 0.001)
 
 
 @pytest.mark.parametrize("extended", [True, False])

@@ -16,7 +16,7 @@ measures, per case:
 Both are asserted against the stated bounds of ``daemon/runtime/faults.py``
 (``MOTION_MISMATCH_DETECTION_BOUND_S``, ``MOTION_MISMATCH_TRAVEL_BOUND_M``; derivation in
 ``daemon/runtime/safety.py``). Cases: both axes, both directions, at rest (a 2 mm step command,
-the issue's reproduction) and during a 50 mm move, on both paths.
+the issue's reproduction) and 10 mm into a 50 mm move, on both paths.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ pytestmark = pytest.mark.timeout(240)
 AXES = ["x", "y"]
 START_M = 0.15
 STEP_M = 0.002      # at rest: the issue's reproduction, `ctl move x=0.148` from 0.15
-MOVE_M = 0.050      # during a move: frozen 80 ms into a 50 mm move (planned ~0.38 s)
-FREEZE_AFTER_S = 0.08
+MOVE_M = 0.050      # during a move: frozen once 10 mm into a 50 mm move (planned ~0.38 s), at speed
+FREEZE_AFTER_M = 0.010
 
 
 class TruthTap:
@@ -222,7 +222,10 @@ def test_frozen_position_sensor_faults_before_the_rod_runs_away(rig, axis, sign,
     else:
         r = d.request("move", id=tid, positions_m={axis: START_M + sign * MOVE_M})
         assert r["ok"], r
-        time.sleep(FREEZE_AFTER_S)
+        deadline = time.monotonic() + 5.0
+        while abs(_status(d)["axes"][axis]["position_m"] - START_M) < FREEZE_AFTER_M:  # at speed
+            assert time.monotonic() < deadline, "the move did not start"
+            time.sleep(0.002)
         t_inject = rig.fault("stuck", axis)
     st = _wait_state(d, "FAULT", 3.0)
     faults = {f["axis"]: f for f in st["faults"]}

@@ -61,11 +61,10 @@ MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
 MISMATCH_END_STOP_RETRACTED = 3.0
 
 #: Stated bounds of ``position_motion_mismatch`` (derivation: daemon/runtime/safety.py, "Motion
-#: plausibility"; measured by tests/test_supervision_motion.py). Detection: after the valve current
-#: has exceeded the motion threshold by 10 mA or more, within frozen_time_s (10 ms) + 2 samples of
-#: transport, with slack for a loaded machine. True-rod travel until the valve is safe: at most the
-#: no-load speed at rated current (0.5 m/s) over that time plus the spool's closing (5 ms), plus
-#: 2.2 x frozen_travel_counts (0.2 mm) for the flow gain the check under-counts: 9.9 mm.
+#: plausibility"; measured by tests/test_supervision_motion.py). Detection: from the valve current
+#: exceeding the motion threshold (or the sensor freezing while it does) to the valve safe: 12 ms
+#: nominal (frozen_time_s + two samples), 50 ms with slack for a loaded machine. True-rod travel until
+#: the valve is safe: 9.2 mm at the rod's fastest (0.5 m/s, rated current), stated as 10 mm.
 MOTION_MISMATCH_DETECTION_BOUND_S = 0.050
 MOTION_MISMATCH_TRAVEL_BOUND_M = 0.010
 

@@ -61,10 +61,10 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
   of commanded travel can pass before a count moves. 8 counts leave 2.4 times that.
 * ``frozen_time_s = 10 ms``: a current step shows in the sensor only after the command's transport
   (1-2 samples on the emulator and CAN paths), the spool's lag (120 Hz, zeta 0.7: 1.9 ms) and the
-  breakaway above: ~4-5 ms. At a reversal (the AFC limit cycle, ±1.3 mm at 16 Hz) the reading
-  dwells within one count for ~4 ms while the current already drives the other way, and the flow
-  goes into stopping the mass: the travel alone then exceeds its threshold (up to 1.9 times with a
-  60 kg payload), the time does not. Until then no count is no evidence.
+  breakaway above: ~4-5 ms; until then no count is no evidence. At a reversal (the AFC limit
+  cycle, +-1.3 mm at 16 Hz) the reading dwells within one count for ~4 ms while the current
+  already drives the other way, and the flow goes into stopping the mass: the travel alone then
+  exceeds its threshold (up to 1.9 times with a 60 kg payload), the time does not.
 * ``end_stop_pattern_time_s = 50 ms``: normal moves show the pattern (a chamber under p_d, the
   other over 4 MPa) for at most 12 ms (AFC, 60 kg payload, real time); by the time (b) matters the
   rod is at its stop and travels no further, so the longer filter costs no travel.
@@ -72,16 +72,20 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
 Measured worst ratios over normal moves (``python -m bench supervision``): frozen check 0.40 of
 its threshold (lockstep, AFC, 60 kg), 0.30 in real time; end-stop pattern 12 ms of 50 ms.
 
-Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m, the fault comes
-after ``max(frozen_time_s, frozen_travel / (Kv_min (|i| - i_m)))`` of sample time; for the currents
-a runaway draws (> 10 mA) that is the 10 ms floor, plus a sample of latency. True-rod travel before
-the valve is safe: ``v_max (frozen_time_s + 2 samples + 5 ms spool closing) + (Kv_true / Kv_min)
-frozen_travel``: at the valve's no-load speed at rated current, 0.5 m/s, 9.9 mm; at the 0.2 m/s of
-the 2 mm step that showed the defect, 4.2 mm.
+Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m by dI, the fault
+comes after ``max(frozen_time_s, frozen_travel / (Kv_min dI))`` of sample time, the 10 ms floor
+for dI >= 3.1 mA (0.2 mm / (6.5 (m/s)/A * 3.1 mA)), then one sample to reach the valve: 12 ms
+nominal, asserted at 50 ms for this VM's scheduling. True-rod travel until the valve is safe, at
+the fastest the rod can run (0.5 m/s, rated current, no load): 0.5 m/s * (10 ms + 2 samples of
+transport + 4 ms for the 120 Hz spool to close) = 8.0 mm, plus the oil spring stopping the mass
+(``v sqrt(M / k_h)`` = 0.5 * sqrt(22 / 8.4e6) = 0.8 mm), plus the flow gain the check under-counts
+before the floor (2.2 * 0.2 mm = 0.4 mm): 9.2 mm, stated as 10 mm. A smaller dI detects later but
+the rod is slower in proportion: at dI = 1 mA, 31 ms at ~20 mm/s, 0.6 mm.
 
-The statistics are integrated in *sample* time (new samples only, gaps clipped to two periods), so
-a stalled link or a late emulator makes them grow no faster than the plant moves. The tick cost is a
-dozen float operations and no allocation.
+The statistics are integrated in *sample* time, one new sample counting for at most one sample
+period: a late loop, a stalled link or an emulated plant that steps once per SYNC (the CAN face)
+makes them grow no faster than the plant can have moved; a missed sample only delays detection.
+The tick cost is a few dozen float operations and no allocation.
 """
 
 from __future__ import annotations
@@ -104,7 +108,7 @@ _FAILSAFE = int(FaultCode.VALVE_FAILSAFE)
 _DEVICE = int(FaultCode.HAL_DEVICE)
 _MISMATCH = int(FaultCode.POSITION_MOTION_MISMATCH)
 _RANGE_MARGIN_M = 0.010  # a reading this far outside the stroke is not a position at all
-_MAX_GAP_PERIODS = 2.0   # a sample gap counts as at most this many periods of motion (see check_motion)
+_MAX_GAP_PERIODS = 1.0   # a new sample counts as at most this many periods of motion (see check_motion)
 _EPS_S = 1e-9            # sums of sample periods in float fall short of a whole time by ~1e-18 s per sample
 
 
@@ -325,7 +329,7 @@ class AxisSafety:
             return _NONE
         dt = s.t_s - self.m_t_s
         if dt > self.m_max_gap_s:
-            dt = self.m_max_gap_s  # a gap: the plant behind it stepped no more than this, maybe less
+            dt = self.m_max_gap_s  # a gap: count one period, never more time than the plant may have had
         elif dt < 0.0:
             dt = 0.0
         self.m_seq, self.m_t_s = seq, s.t_s
