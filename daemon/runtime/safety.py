@@ -69,8 +69,9 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
   other over 4 MPa) for at most 12 ms (AFC, 60 kg payload, real time); by the time (b) matters the
   rod is at its stop and travels no further, so the longer filter costs no travel.
 
-Measured worst ratios over normal moves (``python -m bench supervision``): frozen check 0.40 of
-its threshold (lockstep, AFC, 60 kg), 0.30 in real time; end-stop pattern 12 ms of 50 ms.
+Measured worst ratios over normal moves (``python -m bench supervision``, two runs): frozen check
+0.40 of its threshold (AFC, 60 kg payload; lockstep and real time), PD 0.32; end-stop pattern
+12 ms of 50 ms.
 
 Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m by dI, the fault
 comes after ``max(frozen_time_s, frozen_travel / (Kv_min dI))`` of sample time, the 10 ms floor
