@@ -256,3 +256,19 @@ def test_reset_needs_fresh_samples_and_pressures_in_range_for_the_filter_time(cf
     # A sample stuck in time (no new seq beyond the stale time-out): refused as stale.
     t += 2 * cfg.axes["x"].safety.stale_timeout_s
     assert sf.check_reset(s, t) == int(FaultCode.SENSOR_STALE)
+
+
+@pytest.mark.parametrize("sets,path", [
+    (["axis_defaults.safety.stall_drain_pressure_Pa=3e6"], "axes.x.safety.stall_drain_pressure_Pa"),
+    (["axis_defaults.safety.motion_current_mA=40"], "axes.x.safety.motion_current_mA"),
+    (["axis_defaults.safety.motion_flow_gain_m_per_s_per_A=1e-9"], "axes.x.safety.motion_flow_gain_m_per_s_per_A"),
+    (["axis_defaults.safety.frozen_travel_counts=100000"], "axes.x.safety.frozen_travel_counts"),
+    (["axis_defaults.safety.frozen_time_s=inf"], "axes.x.safety.frozen_time_s"),
+    (["axis_defaults.safety.end_stop_pattern_time_s=nan"], "axes.x.safety.end_stop_pattern_time_s"),
+])
+def test_a_config_that_would_switch_the_motion_check_off_is_refused(sets, path):
+    from daemon.config import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, sets)
+    assert path in {p for p, _ in exc.value.errors}, exc.value.errors

@@ -9,7 +9,7 @@ A client (the CLI, tests): client mode, connecting to the daemon's listen endpoi
 address such as 0.0.0.0 becomes loopback), multicast scouting off; ``client_config_file`` (or an
 explicit file) supplies credentials for an ACL deployment.
 
-Open sessions after any fork, never before (DESIGN.md section 4).
+Open sessions after any fork, never before (docs/architecture.md, "Forks and Zenoh sessions").
 """
 
 from __future__ import annotations
@@ -32,13 +32,20 @@ def _insert(c: zenoh.Config, key: str, value) -> None:
 
 
 def daemon_config(zc: ZenohConfig) -> zenoh.Config:
+    """The daemon's session. Timestamping is always on, a config file or not: Zenoh's HLC then
+    stamps every target put on receipt, before it waits in a ring, which is the order the intake
+    keeps (``daemon.net.service``, "Order")."""
     if zc.config_file:
-        return _from_file(zc.config_file)
-    c = zenoh.Config()
-    _insert(c, "mode", zc.mode)
-    _insert(c, "listen/endpoints", list(zc.listen))
-    _insert(c, "connect/endpoints", list(zc.connect))
-    _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+        c = _from_file(zc.config_file)
+    else:
+        c = zenoh.Config()
+        _insert(c, "mode", zc.mode)
+        _insert(c, "listen/endpoints", list(zc.listen))
+        _insert(c, "connect/endpoints", list(zc.connect))
+        _insert(c, "scouting/multicast/enabled", zc.multicast_scouting)
+    _insert(c, "timestamping/enabled", True)
+    if zc.daemon_id:  # the id clients pin (daemon/net/client.py): the session takes it as its own
+        _insert(c, "id", zc.daemon_id)
     return c
 
 

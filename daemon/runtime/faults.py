@@ -24,6 +24,8 @@ class FaultCode(enum.IntEnum):
     HAL_DEVICE = 10
     STARTUP = 11
     POSITION_MOTION_MISMATCH = 12
+    # 13 left free for a second plausibility code.
+    CONTROL_NONFINITE = 14
 
     @property
     def label(self) -> str:
@@ -44,6 +46,7 @@ _MESSAGES = {
     FaultCode.HAL_DEVICE: "device fault reported by the HAL: {detail}",
     FaultCode.STARTUP: "no good samples within {a:.1f} s of start-up",
     FaultCode.POSITION_MOTION_MISMATCH: "position does not match the valve's flow: {detail}",
+    FaultCode.CONTROL_NONFINITE: "control output not finite: {detail}; the valve got the safe output instead",
 }
 
 # Sub-reasons recorded as the ``a`` value for codes whose detail is categorical.
@@ -56,6 +59,9 @@ PRESSURE_OUT_HEAD = 3.0     # b: the head pressure in Pa
 PRESSURE_OUT_ROD = 4.0      # b: the rod pressure in Pa
 PRESSURE_SUPPLY_LOST = 5.0  # b: p_head + p_rod in Pa
 PRESSURE_SETTLING = 6.0     # reset refused: in range for only b s of fresh samples (b < pressure_fault_time_s)
+NONFINITE_CURRENT = 1.0     # the valve current the controller computed (b: its value)
+NONFINITE_REFERENCE = 2.0   # the reference position it followed (b: its value)
+NONFINITE_RAISED = 3.0      # the arithmetic of the control step or the write raised (detail: what)
 MISMATCH_FROZEN = 1.0             # b: the signed travel the valve's flow must have caused, in m
 MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
 MISMATCH_END_STOP_RETRACTED = 3.0
@@ -101,6 +107,14 @@ def _mismatch(a: float, b: float) -> str:
             f"reads {b * 1e3:.3f} mm (frozen position sensor or a stall mid-stroke)")
 
 
+def _nonfinite(a: float, b: float, detail: str) -> str:
+    if a == NONFINITE_CURRENT:
+        return f"valve current {b!r} A"
+    if a == NONFINITE_REFERENCE:
+        return f"reference position {b!r} m"
+    return f"the control step raised {detail or 'an arithmetic error'}"
+
+
 def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail: str = "") -> str:
     """The human-readable message for a recorded fault (off the tick: it formats strings)."""
     code = FaultCode(code)
@@ -110,6 +124,8 @@ def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail:
         detail = _pressure(a, b)
     elif code is FaultCode.POSITION_MOTION_MISMATCH:
         detail = _mismatch(a, b)
+    elif code is FaultCode.CONTROL_NONFINITE:
+        detail = _nonfinite(a, b, detail)
     template = _MESSAGES.get(code, code.label)
     return template.format(a=a, b=b, a_ms=a * 1e3, b_ms=b * 1e3, a_mm=a * 1e3, b_mm=b * 1e3, a_mA=a * 1e3,
                            detail=detail or "no detail")
