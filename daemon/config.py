@@ -190,6 +190,30 @@ class Safety(_Strict):
     pressure_fault_time_s: float = Field(0.020, ge=0, le=1.0, description="how long a pressure may be out of range before the fault")
     valve_saturation_time_s: float = Field(0.25, gt=0, le=10.0, description="current at its limit for this long while enabled: fault")
 
+    # Motion plausibility (fault position_motion_mismatch; the derivation of every default from the
+    # plant's valve and cylinder is in daemon/runtime/safety.py, "Motion plausibility").
+    motion_current_mA: float = Field(
+        2.5, gt=0, le=100.0, description="valve current beyond which a rod that is not stalled must move: the "
+                                         "valve's lap + torque-motor play (2.14 mA here; quasi-static test 2.2 mA) "
+                                         "with margin")
+    motion_flow_gain_m_per_s_per_A: float = Field(
+        6.5, ge=0.1, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
+                                          "chamber holds at least stall_drain_pressure_Pa (orifice flow, eqs. 2-3)")
+    stall_drain_pressure_Pa: float = Field(
+        1.0e6, gt=0, le=50.0e6, description="draining chamber below this: the rod may be stalled (end stop, load); "
+                                            "with the other chamber at pressure_sum_min_Pa or more: an end-stop pattern")
+    frozen_travel_counts: int = Field(
+        8, ge=2, le=200, description="commanded travel (sensor counts) with not one count of measured motion: fault "
+                                     "(200 counts, 5 mm at 25 um: past the following-error window it guards nothing)")
+    frozen_time_s: float = Field(
+        0.010, gt=0, le=1.0, description="and no count for at least this long (command transport, spool lag, "
+                                         "breakaway) before the fault")
+    end_stop_pattern_time_s: float = Field(
+        0.050, ge=0, le=1.0, description="end-stop pressure pattern this long while the sensor reads mid-stroke: fault "
+                                         "(AFC with a 60 kg payload in real time shows it for up to 12 ms)")
+    end_stop_zone_m: float = Field(
+        0.002, ge=0, le=0.05, description="within this of a stroke end the end-stop pattern is explained by the end stop")
+
     @model_validator(mode="after")
     def _pressure_order(self) -> Safety:
         errors = []
@@ -199,6 +223,17 @@ class Safety(_Strict):
             errors.append(("pressure_sum_min_Pa", "must be below twice pressure_max_Pa (both chambers at their "
                                                   "maximum), or supply-lost fires on every sample"))
         _cross(errors)
+        return self
+
+    @model_validator(mode="after")
+    def _motion_order(self) -> Safety:
+        # A free rod's draining chamber sits near half the supply (3.1-3.7 MPa of 7): a stall
+        # threshold at half the supply-lost threshold or above would call every free rod stalled
+        # and gate the frozen check off.
+        if not self.stall_drain_pressure_Pa < 0.5 * self.pressure_sum_min_Pa:
+            _cross([("stall_drain_pressure_Pa", f"must be below half of pressure_sum_min_Pa "
+                                                f"({0.5 * self.pressure_sum_min_Pa:g} Pa): a free rod's draining "
+                                                "chamber would read as stalled and the frozen check could never fire")])
         return self
 
 
@@ -240,6 +275,14 @@ class AxisConfig(_Strict):
                            "the valve's quasi-static threshold (paper: ~7 % of rated), more is a relay, not a correction"))
         if self.design.design_move_m >= stroke:
             errors.append(("design.design_move_m", f"must be shorter than the stroke ({stroke:g} m)"))
+        # Beyond the rated current the controller never commands: the motion check would be off.
+        if s.motion_current_mA >= self.valve.rated_current_mA:
+            errors.append(("safety.motion_current_mA", f"must be below valve.rated_current_mA "
+                                                       f"({self.valve.rated_current_mA:g} mA): the motion "
+                                                       "plausibility check could never fire"))
+        if 2 * s.end_stop_zone_m >= stroke:
+            errors.append(("safety.end_stop_zone_m", f"the two end zones cover the whole stroke ({stroke:g} m): "
+                                                     "the end-stop pattern check could never fire"))
         _cross(errors)
         return self
 

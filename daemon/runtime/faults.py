@@ -23,7 +23,8 @@ class FaultCode(enum.IntEnum):
     VALVE_FAILSAFE = 9
     HAL_DEVICE = 10
     STARTUP = 11
-    # 12 and 13 left free for the plausibility codes of a parallel change (issue 10, defect 1).
+    POSITION_MOTION_MISMATCH = 12
+    # 13 left free for a second plausibility code.
     CONTROL_NONFINITE = 14
 
     @property
@@ -44,6 +45,7 @@ _MESSAGES = {
     FaultCode.VALVE_FAILSAFE: "valve amplifier went fail-safe on its own (its command watchdog or a valve fault)",
     FaultCode.HAL_DEVICE: "device fault reported by the HAL: {detail}",
     FaultCode.STARTUP: "no good samples within {a:.1f} s of start-up",
+    FaultCode.POSITION_MOTION_MISMATCH: "position does not match the valve's flow: {detail}",
     FaultCode.CONTROL_NONFINITE: "control output not finite: {detail}; the valve got the safe output instead",
 }
 
@@ -56,9 +58,21 @@ PRESSURE_INVALID_ROD = 2.0
 PRESSURE_OUT_HEAD = 3.0     # b: the head pressure in Pa
 PRESSURE_OUT_ROD = 4.0      # b: the rod pressure in Pa
 PRESSURE_SUPPLY_LOST = 5.0  # b: p_head + p_rod in Pa
+PRESSURE_SETTLING = 6.0     # reset refused: in range for only b s of fresh samples (b < pressure_fault_time_s)
 NONFINITE_CURRENT = 1.0     # the valve current the controller computed (b: its value)
 NONFINITE_REFERENCE = 2.0   # the reference position it followed (b: its value)
 NONFINITE_RAISED = 3.0      # the arithmetic of the control step or the write raised (detail: what)
+MISMATCH_FROZEN = 1.0             # b: the signed travel the valve's flow must have caused, in m
+MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
+MISMATCH_END_STOP_RETRACTED = 3.0
+
+#: Stated bounds of ``position_motion_mismatch`` (derivation: daemon/runtime/safety.py, "Motion
+#: plausibility"; measured by tests/test_supervision_motion.py). Detection: from the valve current
+#: exceeding the motion threshold (or the sensor freezing while it does) to the valve safe: 12 ms
+#: nominal (frozen_time_s + two samples), 50 ms with slack for a loaded machine. True-rod travel until
+#: the valve is safe: 9.2 mm at the rod's fastest (0.5 m/s, rated current), stated as 10 mm.
+MOTION_MISMATCH_DETECTION_BOUND_S = 0.050
+MOTION_MISMATCH_TRAVEL_BOUND_M = 0.010
 
 
 def _implausible(a: float, b: float) -> str:
@@ -78,7 +92,19 @@ def _pressure(a: float, b: float) -> str:
         return f"head pressure {b / 1e6:.2f} MPa out of range"
     if a == PRESSURE_OUT_ROD:
         return f"rod pressure {b / 1e6:.2f} MPa out of range"
+    if a == PRESSURE_SETTLING:
+        return (f"in range for only {b * 1e3:.1f} ms of fresh samples, less than the check's time filter: "
+                "no evidence yet that the condition cleared")
     return f"p_head + p_rod = {b / 1e6:.2f} MPa: supply pressure lost"
+
+
+def _mismatch(a: float, b: float) -> str:
+    if a == MISMATCH_FROZEN:
+        return (f"not one sensor count of motion while the valve's flow must have moved the rod "
+                f"{b * 1e3:+.3f} mm (frozen position sensor or runaway)")
+    end = "extended" if a == MISMATCH_END_STOP_EXTENDED else "retracted"
+    return (f"the chamber pressures show the rod held against the {end} end stop while the sensor "
+            f"reads {b * 1e3:.3f} mm (frozen position sensor or a stall mid-stroke)")
 
 
 def _nonfinite(a: float, b: float, detail: str) -> str:
@@ -96,6 +122,8 @@ def fault_message(code: FaultCode | int, a: float = 0.0, b: float = 0.0, detail:
         detail = _implausible(a, b)
     elif code is FaultCode.PRESSURE_RANGE:
         detail = _pressure(a, b)
+    elif code is FaultCode.POSITION_MOTION_MISMATCH:
+        detail = _mismatch(a, b)
     elif code is FaultCode.CONTROL_NONFINITE:
         detail = _nonfinite(a, b, detail)
     template = _MESSAGES.get(code, code.label)
