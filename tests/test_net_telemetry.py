@@ -29,14 +29,14 @@ def _batch(n=5, first_tick=1_000_000_000_123, t0=86_400.25, seq=7, first_row=42,
     return encode_batch(1, 2, 0xDEADBEEF, seq, first_row, ticks, t_s, values, lost), ticks, t_s, values
 
 
-def test_header_is_48_bytes_and_fields_are_documented_order():
-    assert C.HEADER_SIZE == 48
+def test_header_is_64_bytes_and_fields_are_documented_order():
+    assert C.HEADER_SIZE == 64 and C.VERSION == 2
     assert C.FIELDS[:2] == ("tick_offset", "dt_s") and C.FIELDS[2:] == AXIS_FIELDS
 
 
 def test_round_trip_keeps_time_exact_and_values_to_float32():
     data, ticks, t_s, values = _batch()
-    assert len(data) == 48 + 5 * len(C.FIELDS) * 4
+    assert len(data) == 64 + 5 * len(C.FIELDS) * 4
     b = decode_batch(data)
     assert (b.axis_index, b.axis_count, b.stream_id, b.seq, b.first_row, b.lost_rows) == (1, 2, 0xDEADBEEF, 7, 42, 3)
     assert b.row_count == 5 and b.first_tick == int(ticks[0])
@@ -45,6 +45,17 @@ def test_round_trip_keeps_time_exact_and_values_to_float32():
     got = b.rows[:, 2:].astype(float)
     assert np.max(np.abs(got - values) / np.abs(values)) < 1e-7  # float32's relative step
     assert b.column("state")[0] == np.float32(values[0, -1])
+
+
+def test_anchor_rides_in_the_header_and_places_rows_in_utc():
+    """Version 2: the loop's wall-clock anchor (UTC and CLOCK_MONOTONIC of loop time 0) in every batch."""
+    n = 3
+    utc0, mono0 = 1_797_400_000_123_456_789, 5_000_000_000_000
+    b = decode_batch(encode_batch(0, 1, 1, 0, 0, np.arange(n), 10.0 + np.arange(n) * 0.001, np.zeros((n, NF)), 0,
+                                  utc0, mono0))
+    assert (b.loop_start_utc_ns, b.loop_start_mono_ns) == (utc0, mono0)
+    # UTC of the second row: anchor + t_s, to the nanosecond (t_s is f64 in the header, dt_s f32 small)
+    assert abs(b.loop_start_utc_ns + round(float(b.t_s[1]) * 1e9) - (utc0 + 10_001_000_000)) < 1000
 
 
 def test_position_resolution_survives_float32():
@@ -57,9 +68,10 @@ def test_position_resolution_survives_float32():
 
 
 @pytest.mark.parametrize("mutate, words", [
-    (lambda d: d[:20], "shorter than the 48-byte header"),
+    (lambda d: d[:20], "shorter than the 64-byte header"),
     (lambda d: b"XXXX" + d[4:], "bad magic"),
-    (lambda d: d[:4] + bytes([2]) + d[5:], "version 2 is not supported"),
+    (lambda d: d[:4] + bytes([1]) + d[5:], "version 1 is not supported"),
+    (lambda d: d[:4] + bytes([3]) + d[5:], "version 3 is not supported"),
     (lambda d: d[:5] + bytes([8]) + d[6:], "value size 8"),
     (lambda d: d[:-4], "header says"),
     (lambda d: d[:42] + struct.pack("<H", 3) + d[44:], "fewer than the 13"),
@@ -72,8 +84,8 @@ def test_bad_batches_are_refused_with_a_reason(mutate, words):
 
 def test_decoder_ignores_columns_a_later_version_appends():
     data, *_ = _batch(n=2)
-    head = bytearray(data[:48])
-    rows = np.frombuffer(data[48:], dtype="<f4").reshape(2, len(C.FIELDS))
+    head = bytearray(data[:C.HEADER_SIZE])
+    rows = np.frombuffer(data[C.HEADER_SIZE:], dtype="<f4").reshape(2, len(C.FIELDS))
     wider = np.hstack([rows, np.full((2, 1), 9.0, dtype="<f4")])
     struct.pack_into("<H", head, 42, len(C.FIELDS) + 1)
     b = decode_batch(bytes(head) + wider.tobytes())

@@ -39,9 +39,19 @@ def dumps(obj: Any) -> bytes:
         return json.dumps(_clean(obj), allow_nan=False, separators=(",", ":"), default=str).encode()
 
 
-def event_json(ev: Event, seq: int, source: str = "runtime") -> dict[str, Any]:
-    return {"seq": seq, "kind": ev.kind, "t_s": ev.t_s, "target_id": ev.target_id, "axis": ev.axis,
-            "source": source, "data": ev.data}
+def utc_ns_of(t_s: float, anchor) -> int | None:
+    """UTC (ns) of loop time ``t_s`` by the loop's anchor; None without one or in simulated time."""
+    if anchor is None or anchor.simulated:
+        return None
+    return anchor.utc_ns_at(t_s)
+
+
+def event_json(ev: Event, seq: int, source: str = "runtime", anchor=None) -> dict[str, Any]:
+    """``t_utc_ns``: the event's loop time placed in UTC by the loop's anchor (``daemon.loop.anchor``),
+    null in simulated time; ``loop_start_utc_ns`` names the anchor, so two runs never mix."""
+    return {"seq": seq, "kind": ev.kind, "t_s": ev.t_s, "t_utc_ns": utc_ns_of(ev.t_s, anchor),
+            "loop_start_utc_ns": None if anchor is None else anchor.utc_ns,
+            "target_id": ev.target_id, "axis": ev.axis, "source": source, "data": ev.data}
 
 
 def state_name(value: float) -> str:
@@ -49,10 +59,11 @@ def state_name(value: float) -> str:
     return STATE_NAMES[i] if 0 <= i < len(STATE_NAMES) and i == value else str(value)
 
 
-def telemetry_json(row: Sequence[float], axes: Sequence[str]) -> dict[str, Any]:
-    """One ring row as the decimated HMI message."""
+def telemetry_json(row: Sequence[float], axes: Sequence[str], anchor=None) -> dict[str, Any]:
+    """One ring row as the decimated HMI message (``t_utc_ns`` as in ``event_json``)."""
     n = len(AXIS_FIELDS)
-    out: dict[str, Any] = {"tick": int(row[0]), "t_s": float(row[1]), "axes": {}}
+    out: dict[str, Any] = {"tick": int(row[0]), "t_s": float(row[1]), "t_utc_ns": utc_ns_of(float(row[1]), anchor),
+                           "axes": {}}
     for i, axis in enumerate(axes):
         base = 2 + i * n
         d = {f: float(row[base + j]) for j, f in enumerate(AXIS_FIELDS)}

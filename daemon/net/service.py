@@ -248,7 +248,7 @@ class ZenohService:
     def _publish_event(self, item: tuple[Event, str]) -> None:
         ev, source = item
         self._event_seq += 1
-        self._events_pub.put(dumps(event_json(ev, self._event_seq, source)))
+        self._events_pub.put(dumps(event_json(ev, self._event_seq, source, self.handle.telemetry.anchor)))
         self.events_published += 1
 
     # -- status -----------------------------------------------------------------------------------

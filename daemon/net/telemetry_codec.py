@@ -1,12 +1,12 @@
 """Binary telemetry batches: one axis, consecutive rows of the ``TelemetryRing``, versioned.
 
-Published on ``hydrotrack/<machine>/telemetry/bin/<axis>``. Little-endian, no padding; a 48-byte
+Published on ``hydrotrack/<machine>/telemetry/bin/<axis>``. Little-endian, no padding; a 64-byte
 header then ``row_count`` rows of ``field_count`` float32, row-major::
 
     off size type  field
     0   4    4s    magic        b"HTTM"
-    4   1    u8    version      1 (a decoder rejects any other)
-    5   1    u8    value_size   4: float32 values (the only one defined in version 1)
+    4   1    u8    version      2 (a decoder rejects any other; 1 had no anchor, a 48-byte header)
+    5   1    u8    value_size   4: float32 values (the only one defined in version 2)
     6   1    u8    axis_index   the axis's position in the daemon config's axis order
     7   1    u8    axis_count   how many axes the daemon has
     8   4    u32   stream_id    random per publisher start: a change means seq and first_row restarted
@@ -19,11 +19,16 @@ header then ``row_count`` rows of ``field_count`` float32, row-major::
     42  2    u16   field_count  columns per row, FIELDS below (13 in version 1)
     44  4    u32   lost_rows    rows the publisher lost to ring overrun just before this batch (its
                                 first_row then jumps by as much): lost at the source, not on the wire
-    48  ...  f32   rows
+    48  8    i64   loop_start_utc_ns   UTC (ns since the epoch) of loop time 0, 0 if unknown
+                                (``daemon.loop.anchor``): UTC of a row = this + t_s * 1e9
+    56  8    i64   loop_start_mono_ns  CLOCK_MONOTONIC (ns) of loop time 0; 0 when loop time is
+                                simulated (lockstep) or unknown
+    64  ...  f32   rows
 
 Columns (``FIELDS``): ``tick_offset`` (tick - first_tick; exact in float32 below 2**24),
 ``dt_s`` (t_s - t0_s), then the ring's per-axis fields in ``AXIS_FIELDS`` order (SI units,
-``state`` the AxisState value). A decoder must use ``field_count`` from the header and ignore
+``state`` the AxisState value). The anchor is the same in every batch of one run (the loop takes it
+once at start): it costs 16 bytes a batch and lets any single batch be placed in UTC. A decoder must use ``field_count`` from the header and ignore
 columns past the ones it knows (a later version may append some).
 
 Why float32: it halves the stream (2 axes x 1 kHz x 13 x 4 B = 104 kB/s instead of 208 kB/s) and
@@ -45,18 +50,18 @@ import numpy as np
 from daemon.runtime.telemetry import AXIS_FIELDS
 
 MAGIC = b"HTTM"
-VERSION = 1
+VERSION = 2
 VALUE_SIZE = 4
-HEADER = struct.Struct("<4sBBBBIIQQdHHI")
-HEADER_SIZE = HEADER.size  # 48
+HEADER = struct.Struct("<4sBBBBIIQQdHHIqq")
+HEADER_SIZE = HEADER.size  # 64
 FIELDS = ("tick_offset", "dt_s", *AXIS_FIELDS)
 MAX_ROWS = 4096  # keeps dt_s exact to ~0.2 us and tick_offset exact
 
-assert HEADER_SIZE == 48
+assert HEADER_SIZE == 64
 
 
 class TelemetryDecodeError(ValueError):
-    """A batch that is not a valid version-1 telemetry batch; the message says why."""
+    """A batch that is not a valid version-2 telemetry batch; the message says why."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +75,8 @@ class TelemetryBatch:
     t0_s: float
     lost_rows: int
     rows: np.ndarray  # float32 [row_count, field_count]
+    loop_start_utc_ns: int = 0   # 0: unknown
+    loop_start_mono_ns: int = 0  # 0: simulated time or unknown
 
     @property
     def row_count(self) -> int:
@@ -88,8 +95,10 @@ class TelemetryBatch:
 
 
 def encode_batch(axis_index: int, axis_count: int, stream_id: int, seq: int, first_row: int,
-                 ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray, lost_rows: int = 0) -> bytes:
-    """``values`` [n, len(AXIS_FIELDS)] (any float dtype), ``ticks`` and ``t_s`` [n]."""
+                 ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray, lost_rows: int = 0,
+                 loop_start_utc_ns: int = 0, loop_start_mono_ns: int = 0) -> bytes:
+    """``values`` [n, len(AXIS_FIELDS)] (any float dtype), ``ticks`` and ``t_s`` [n]; the anchor
+    from ``TelemetryRing.anchor`` (0, 0 when there is none)."""
     n = int(values.shape[0])
     if not 1 <= n <= MAX_ROWS:
         raise ValueError(f"a batch holds 1..{MAX_ROWS} rows, got {n}")
@@ -102,7 +111,8 @@ def encode_batch(axis_index: int, axis_count: int, stream_id: int, seq: int, fir
     out[:, 1] = t_s - t0
     out[:, 2:] = values
     head = HEADER.pack(MAGIC, VERSION, VALUE_SIZE, axis_index, axis_count, stream_id & 0xFFFFFFFF,
-                       seq & 0xFFFFFFFF, first_row, first_tick, t0, n, len(FIELDS), min(lost_rows, 0xFFFFFFFF))
+                       seq & 0xFFFFFFFF, first_row, first_tick, t0, n, len(FIELDS), min(lost_rows, 0xFFFFFFFF),
+                       loop_start_utc_ns, loop_start_mono_ns)
     return head + out.tobytes()
 
 
@@ -110,20 +120,21 @@ def decode_batch(data: bytes | bytearray | memoryview) -> TelemetryBatch:
     if len(data) < HEADER_SIZE:
         raise TelemetryDecodeError(f"batch is {len(data)} bytes, shorter than the {HEADER_SIZE}-byte header")
     (magic, version, value_size, axis_index, axis_count, stream_id, seq, first_row, first_tick, t0,
-     n, nf, lost) = HEADER.unpack_from(data, 0)
+     n, nf, lost, utc_ns, mono_ns) = HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         raise TelemetryDecodeError(f"bad magic {magic!r} (expected {MAGIC!r})")
     if version != VERSION:
         raise TelemetryDecodeError(f"telemetry version {version} is not supported (this decoder reads {VERSION})")
     if value_size != VALUE_SIZE:
-        raise TelemetryDecodeError(f"value size {value_size} is not supported (version 1 is float32)")
+        raise TelemetryDecodeError(f"value size {value_size} is not supported (version 2 is float32)")
     if nf < len(FIELDS):
-        raise TelemetryDecodeError(f"batch has {nf} fields per row, fewer than the {len(FIELDS)} of version 1")
+        raise TelemetryDecodeError(f"batch has {nf} fields per row, fewer than the {len(FIELDS)} of version 2")
     expected = HEADER_SIZE + n * nf * VALUE_SIZE
     if len(data) != expected:
         raise TelemetryDecodeError(f"batch is {len(data)} bytes, header says {expected} ({n} rows x {nf} fields)")
     rows = np.frombuffer(data, dtype="<f4", count=n * nf, offset=HEADER_SIZE).reshape(n, nf)[:, :len(FIELDS)]
-    return TelemetryBatch(axis_index, axis_count, stream_id, seq, first_row, first_tick, t0, lost, rows)
+    return TelemetryBatch(axis_index, axis_count, stream_id, seq, first_row, first_tick, t0, lost, rows,
+                          utc_ns, mono_ns)
 
 
 def schema(axes: Sequence[str], period_s: float) -> dict:
@@ -131,7 +142,8 @@ def schema(axes: Sequence[str], period_s: float) -> dict:
     return {"version": VERSION, "magic": MAGIC.decode(), "byte_order": "little", "value_type": "float32",
             "header_struct": HEADER.format, "header_size": HEADER_SIZE,
             "header_fields": ["magic", "version", "value_size", "axis_index", "axis_count", "stream_id", "seq",
-                              "first_row", "first_tick", "t0_s", "row_count", "field_count", "lost_rows"],
+                              "first_row", "first_tick", "t0_s", "row_count", "field_count", "lost_rows",
+                              "loop_start_utc_ns", "loop_start_mono_ns"],
             "fields": list(FIELDS), "axes": list(axes), "sample_period_s": period_s}
 
 

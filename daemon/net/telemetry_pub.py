@@ -70,16 +70,19 @@ class TelemetryPublisher:
             ticks, t_s = rows[:, 0], rows[:, 1]
             count = len(self.axes)
             nf = self._nf
+            anchor = self.ring.anchor
+            utc_ns, mono_ns = (0, 0) if anchor is None else (anchor.utc_ns, anchor.mono_ns)
             for i, pub in enumerate(self._pubs):
                 values = rows[:, 2 + i * nf: 2 + (i + 1) * nf]
-                pub.put(encode_batch(i, count, self.stream_id, self.seq[i], first_row, ticks, t_s, values, lost))
+                pub.put(encode_batch(i, count, self.stream_id, self.seq[i], first_row, ticks, t_s, values, lost,
+                                     utc_ns, mono_ns))
                 self.seq[i] = (self.seq[i] + 1) & 0xFFFFFFFF
             self.batches += 1
             self.rows_published += n
             lost = 0
             now = time.monotonic()
             if now >= self._next_json:
-                self._json_pub.put(dumps(telemetry_json(rows[-1].tolist(), self.axes)))
+                self._json_pub.put(dumps(telemetry_json(rows[-1].tolist(), self.axes, anchor)))
                 self.json_messages += 1
                 self._next_json = max(self._next_json + self._json_period_s, now)
             if self._track is not None:

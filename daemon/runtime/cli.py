@@ -97,6 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 (log.info if item.granted or not item.requested else log.warning)(
                     "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
         log.info("loop running", lockstep=daemon.lockstep, busy_wait_s=cfg.loop.busy_wait_s)
+        _log_anchor(daemon, log)
         return sup.run(args.duration_s, args.auto_enable or cfg.loop.auto_enable)
     finally:
         if runner is not None:
@@ -109,6 +110,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         if server is not None:
             server.close()
         notifier.close()
+
+
+def _log_anchor(daemon, log, wait_s: float = 0.5) -> None:
+    """The loop's wall-clock anchor once in the journal, so its lines line up with loop time."""
+    import time
+
+    deadline = time.monotonic() + wait_s
+    while daemon.telemetry.anchor is None and time.monotonic() < deadline:
+        time.sleep(0.001)  # the loop thread takes it right before its first tick
+    if daemon.telemetry.anchor is not None:
+        log.info("time anchor", **daemon.telemetry.anchor.as_json())
 
 
 def _socket_of(args: argparse.Namespace) -> Path:

@@ -316,6 +316,8 @@ class Daemon:
         return {
             "machine": self.machine, "state": machine_state(states).name, "running": self.loop_alive,
             "lockstep": self.lockstep, "t_s": loop.t_s, "axes": axes, "faults": self.active_faults(),
+            # the wall-clock anchor of loop time (daemon/loop/anchor.py): t_s + loop_start_utc_ns = UTC
+            "time": None if loop.telemetry.anchor is None else loop.telemetry.anchor.as_json(),
             "loop": {"ticks": clock.ticks, "overruns": clock.overruns, "skipped_deadlines": clock.skipped_deadlines,
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},

@@ -30,6 +30,7 @@ from hal import HalBackend, HalError, ValveCommand
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
+from daemon.loop.anchor import anchor_for
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
@@ -432,6 +433,8 @@ class ControlLoop:
         try:
             if clock.ticks == 0:
                 clock.start()  # not again: a loop ticked by hand before run() keeps its time
+            if ring.anchor is None:  # once, before the first tick: the tick never reads the wall clock
+                ring.anchor = anchor_for(None if lockstep else getattr(clock, "t0_ns", None))
             while not self.stop_requested:
                 before = clock.overruns
                 t = wait()

@@ -10,6 +10,9 @@ writer's row is complete before ``written`` moves, so a reader never sees half a
 Row layout (``COLUMNS``): ``tick`` (the clock's deadline index k), ``t_s`` (tick time, seconds since
 the loop started), then per axis, in config order, the ``AXIS_FIELDS`` below, prefixed with the
 axis name (``x.position_m``). ``state`` is the ``AxisState`` value as a float.
+
+``anchor`` (a ``daemon.loop.anchor.TimeAnchor``, None until the loop starts) is set once by the
+loop before its first row: every reader can turn ``t_s`` into UTC with it (``utc_ns_at``).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def columns(axes: Sequence[str]) -> tuple[str, ...]:
 class TelemetryRing:
     """Single writer (the tick), any number of readers, each with its own cursor."""
 
-    __slots__ = ("axes", "columns", "row_len", "capacity", "written", "_buf", "_readers")
+    __slots__ = ("axes", "columns", "row_len", "capacity", "written", "anchor", "_buf", "_readers")
 
     def __init__(self, axes: Sequence[str], capacity_rows: int = 8192) -> None:
         if capacity_rows < 2:
@@ -52,6 +55,7 @@ class TelemetryRing:
         self.row_len = len(self.columns)
         self.capacity = int(capacity_rows)
         self.written = 0  # rows written since start; row r lives at (r % capacity)
+        self.anchor = None  # TimeAnchor of loop time 0, set by the loop once before its first row
         self._buf = array("d", bytes(8 * self.row_len * self.capacity))
         self._readers: dict[str, int] = {}  # lossless readers' cursors (lockstep back-pressure)
 
