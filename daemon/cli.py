@@ -137,6 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_experiment_parsers(sub, _add_config, _add_plant)
     add_runtime_parsers(sub, _add_config)
     add_net_parsers(sub, _add_config)
+    from daemon.recording.cli import add_recording_parsers
+    from daemon.viz.cli import add_viz_parsers
+
+    add_recording_parsers(sub)
+    add_viz_parsers(sub, _add_config)
     return p
 
 

@@ -58,10 +58,13 @@ def add_net_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) 
     w.add_argument("--refresh-hz", type=float, default=10.0)
     w.set_defaults(func=cmd_watch)
 
-    r = sub.add_parser("record", help="record every telemetry sample of every axis to a CSV file")
+    r = sub.add_parser("record", help="record every telemetry sample of every axis (and events, status) to "
+                                      "MCAP (default) or CSV")
     _add_common(r, add_config)
-    r.add_argument("--seconds", type=float, required=True)
-    r.add_argument("--out", type=Path, required=True, metavar="FILE.csv")
+    r.add_argument("--seconds", type=float, required=True, help="how long to record, s")
+    r.add_argument("--out", type=Path, required=True, metavar="FILE.mcap|FILE.csv")
+    r.add_argument("--format", choices=("mcap", "csv"), default=None,
+                   help="file format (default: from the --out suffix, mcap when it is neither)")
     r.set_defaults(func=cmd_record)
 
     for name, text in (("enable", "enable the axes (or --axis A)"), ("disable", "disable the axes (or --axis A)"),
@@ -342,11 +345,29 @@ def cmd_record(args) -> int:
                     batches[axis].append(b)
                     trackers[axis].add(b)
 
-        sub = client.subscribe_telemetry_bin(on_batch)
+        fmt = args.format or ("csv" if args.out.suffix.lower() == ".csv" else "mcap")
+        events: list[dict] = []
+        statuses: list[dict] = []
+
+        def on_json(into: list):
+            def cb(msg: dict) -> None:
+                with lock:
+                    into.append(msg)
+            return cb
+
+        subs = [client.subscribe_telemetry_bin(on_batch)]
+        if fmt == "mcap":
+            subs += [client.subscribe_events(on_json(events)), client.subscribe_json(client.keys.status, on_json(statuses))]
         time.sleep(args.seconds)
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         with lock:
-            n = write_csv(args.out, list(cfg.axes), batches)
+            if fmt == "mcap":
+                from daemon.recording.mcap_out import write_batches_mcap
+
+                n = write_batches_mcap(args.out, list(cfg.axes), batches, events, statuses)
+            else:
+                n = write_csv(args.out, list(cfg.axes), batches)
         summary = {a: t.as_dict() for a, t in trackers.items()}
         complete = all(t.seq_gaps == 0 and t.missing_rows == 0 for t in trackers.values())
         print(f"recorded {n} ticks to {args.out}; " + "; ".join(

@@ -36,6 +36,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     log = get_logger("hydrotrack")
     # Read NOTIFY_SOCKET once and remove it, so no child process can speak for us.
     notifier = Notifier(unset_environment=True)
+    if args.record is not None and args.record.suffix.lower() not in (".csv", ".mcap"):
+        print(f"hydrotrack run: --record {args.record}: the suffix names the format, .mcap or .csv", file=sys.stderr)
+        return 2
     try:
         steps = load_script(args.script) if args.script else []
     except ScriptError as err:
@@ -79,7 +82,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         server.start()
         log.info("control socket", path=str(sock_path))
         if args.record:
-            recorder = CsvRecorder(daemon.telemetry, args.record, daemon.lockstep, log)
+            if args.record.suffix.lower() == ".mcap":
+                from daemon.recording.mcap_out import McapRecorder
+
+                recorder = McapRecorder(daemon.telemetry, args.record, daemon.lockstep, log, status=daemon.status)
+                daemon.add_event_listener(recorder.on_event)
+            else:
+                recorder = CsvRecorder(daemon.telemetry, args.record, daemon.lockstep, log)
             recorder.start()
         if steps:
             runner = ScriptRunner(steps, daemon, log)
@@ -175,7 +184,9 @@ def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], Non
                    help="override a config value, dotted key (hal.options.port=47111); repeatable")
     r.add_argument("--duration-s", type=float, default=None, help="stop (controlled) after this much loop time")
     r.add_argument("--script", type=Path, default=None, help="TOML of timed commands (see daemon/runtime/script.py)")
-    r.add_argument("--record", type=Path, default=None, help="write every tick's telemetry to this CSV")
+    r.add_argument("--record", type=Path, default=None, metavar="FILE.mcap|FILE.csv",
+                   help="write every tick's telemetry to this file, format from the suffix (MCAP also gets "
+                        "the events)")
     r.add_argument("--socket", default=None, help="control socket path (default: see loop.control_socket)")
     r.add_argument("--auto-enable", action="store_true", help="enable every axis once it has good samples")
     r.add_argument("--log-level", default=None, help="debug, info, warning, error (default: logging.level)")
