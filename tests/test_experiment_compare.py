@@ -55,9 +55,10 @@ def test_json_output_matches_the_metrics(runs, capsys, tmp_path):
     assert out["pd"]["rms_position_m"] == pytest.approx(runs[ControllerKind.PD].metrics.rms_position_m)
     assert out["ratio_pos"] == pytest.approx(out["pd"]["rms_position_m"] / out["afc"]["rms_position_m"])
     names = {p.name for p in tmp_path.iterdir()}
-    assert {"compare_pd.csv", "compare_afc.csv", "fig16_tracking_pd.png", "fig18_position_error.png"} <= names
+    assert {"compare_pd.csv", "compare_afc.csv", "compare_pd.mcap", "compare_afc.mcap", "fig16_tracking_pd.png",
+            "fig18_position_error.png"} <= names
     header = (tmp_path / "compare_pd.csv").read_text().splitlines()[0]
-    assert header.startswith("t_s,x_d_m,v_d_m_per_s")
+    assert header.startswith("tick,t_s,x.desired_position_m,x.desired_velocity_m_per_s")
 
 
 def test_gain_search_disqualifies_a_limit_cycling_pd(cfg):

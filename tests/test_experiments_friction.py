@@ -117,11 +117,12 @@ def test_quasistatic_outputs_csv_plots_and_json(qs, tmp_path):
     r, s = qs
     paths = QS.write_outputs(r, s, tmp_path)
     names = {p.name for p in paths}
-    assert {"quasistatic_x.csv", "fig07_quasistatic_response_x.png", "fig08_friction_velocity_x.png",
-            "fig09_inertial_force_x.png", "quasistatic_x_summary.json"} == names
+    assert {"quasistatic_x.csv", "quasistatic_x.mcap", "fig07_quasistatic_response_x.png",
+            "fig08_friction_velocity_x.png", "fig09_inertial_force_x.png", "quasistatic_x_summary.json"} == names
     header = (tmp_path / "quasistatic_x.csv").read_text().splitlines()[0].split(",")
-    assert {"t_s", "current_A", "x_m", "p_head_Pa", "p_rod_Pa", "f_applied_N", "true_friction_N",
-            "v_offline_m_per_s", "f_friction_offline_N"} <= set(header)
+    # the channel table's names (daemon/recording/channels.py), as every recording's
+    assert {"tick", "t_s", "x.current_A", "x.position_m", "x.p_head_Pa", "x.p_rod_Pa", "x.force_N",
+            "x.true_friction_N", "x.v_offline_m_per_s", "x.f_friction_offline_N"} <= set(header)
     rows = (tmp_path / "quasistatic_x.csv").read_text().count("\n") - 1
     assert rows == r.signals.n
     for p in paths:

@@ -74,8 +74,7 @@ def write_run_outputs(r: QuasistaticRun | SinusoidRun, summary: dict[str, object
         if name not in sig:  # a second write of the same run keeps the columns the first one added
             sig.add_column(name, unit, derived[key])
     csv_path = out / f"{experiment}_{r.axis}.csv"
-    sig.write_csv(csv_path)
-    paths = [csv_path] + plot(r, derived, summary, out)
+    paths = sig.write_csv(csv_path, r.axis) + plot(r, derived, summary, out)
     paths.append(write_summary(summary, out, experiment, r.axis, paths))
     return paths
 

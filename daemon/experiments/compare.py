@@ -139,13 +139,11 @@ def format_table(s: dict[str, object]) -> str:
 
 
 def write_recordings(runs: dict[ControllerKind, ControllerRun], out: Path, stem: str) -> list[Path]:
-    """Each controller's recording as ``<stem>_<kind>.csv`` in ``out`` (created if missing)."""
+    """Each controller's recording as ``<stem>_<kind>.csv`` and ``.mcap`` in ``out`` (created if missing)."""
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for kind, run in runs.items():
-        p = out / f"{stem}_{kind.value}.csv"
-        run.recording.write_csv(p)
-        paths.append(p)
+        paths += run.recording.write_csv(out / f"{stem}_{kind.value}.csv")
     return paths
 
 

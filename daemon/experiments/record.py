@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,9 @@ COLUMNS: dict[str, str] = {
 
 
 class Recording:
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, axis: str = "x") -> None:
         self.n = 0
+        self.axis = axis  # the recorded axis (taken from the AxisControl by ``add``): names the columns
         self.data = {name: np.full(n, np.nan) for name in COLUMNS}
 
     def add(self, t_s: float, ax: AxisControl, p_head_Pa: float, p_rod_Pa: float,
@@ -32,6 +32,7 @@ class Recording:
         i = self.n
         d = self.data
         traj, obs = ax.trajectory, ax.observer
+        self.axis = ax.name
         d["t"][i] = t_s
         d["x_d"][i], d["v_d"][i], d["a_d"][i] = traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2
         d["x"][i], d["v_hat"][i], d["acc_hat"][i] = ax.position_m, obs.velocity_m_per_s, obs.accel_m_per_s2
@@ -45,10 +46,9 @@ class Recording:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name][: self.n]
 
-    def write_csv(self, path: Path, prefix: str = "") -> None:
-        with path.open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow([f"{prefix}{c}_{u}".replace("/", "_per_").replace("^2", "2") for c, u in COLUMNS.items()])
-            cols = [self[c] for c in COLUMNS]
-            for row in zip(*cols):
-                w.writerow([f"{v:.9g}" for v in row])
+    def write_csv(self, path: Path) -> list[Path]:
+        """The CSV (``tick``, ``t_s``, ``<axis>.<field>`` of ``daemon.recording.channels``) and the
+        same record as MCAP beside it; returns the paths written."""
+        from daemon.recording.tables import write_axis_recording
+
+        return write_axis_recording(path, self.axis, COLUMNS, {c: self[c] for c in COLUMNS})

@@ -2,12 +2,12 @@
 
 Like ``record.Recording`` but with the columns the experiment declares (the commissioning runs record
 signals the tracking comparison does not: open-loop current, off-line estimates, a second observer).
-CSV columns are ``name_unit`` (``p_head_Pa``, ``v_hat_m_per_s``), the convention of the compare CSVs.
+CSV columns are named by ``daemon.recording.channels`` (``x.p_head_Pa``, ``x.velocity_m_per_s``), as
+every recording's; an MCAP file with the same record is written beside each CSV.
 """
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -54,11 +54,9 @@ class Signals:
         """True when the column exists and holds finite values (ground truth is NaN on hardware)."""
         return name in self.data and self.n > 0 and bool(np.all(np.isfinite(self[name])))
 
-    def write_csv(self, path: Path) -> None:
-        with path.open("w", newline="") as f:
-            w = csv.writer(f)
-            names = list(self.units)
-            w.writerow([column_header(c, self.units[c]) for c in names])
-            cols = [self[c] for c in names]
-            for r in zip(*cols):
-                w.writerow([f"{v:.9g}" for v in r])
+    def write_csv(self, path: Path, axis: str = "x") -> list[Path]:
+        """The CSV (``tick``, ``t_s``, ``<axis>.<field>``: the names of ``daemon.recording.channels``,
+        a column it does not name keeps ``name_unit``) and the same record as MCAP beside it."""
+        from daemon.recording.tables import write_axis_recording
+
+        return write_axis_recording(path, axis, self.units, {c: self[c] for c in self.units})

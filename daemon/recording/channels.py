@@ -70,6 +70,28 @@ EXPERIMENT_FIELDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: An experiment's short column names (``daemon.experiments.record``, ``signals``) -> channel field.
+#: Columns not in here keep their own name with the unit appended (``static_weight``, ``v_offline_m_per_s``).
+SHORT_NAMES: dict[str, str] = {
+    "x_d": "desired_position_m", "v_d": "desired_velocity_m_per_s", "a_d": "desired_accel_m_per_s2",
+    "x": "position_m", "v_hat": "velocity_m_per_s", "acc_hat": "accel_m_per_s2",
+    "f_applied": "force_N", "f_coulomb_hat": "friction_N", "f_net_hat": "net_friction_N",
+    "coulomb_param_hat": "coulomb_param_N", "p_head": "p_head_Pa", "p_rod": "p_rod_Pa", "current": "current_A",
+    "true_x": "true_position_m", "true_v": "true_velocity_m_per_s", "true_a": "true_accel_m_per_s2",
+    "true_friction": "true_friction_N", "true_spool": "true_spool",
+}
+
+
+def unit_suffix(name: str, unit: str) -> str:
+    """``name`` with its unit as the project spells units in names (m/s -> m_per_s, m/s^2 -> m_per_s2)."""
+    u = unit.replace("/", "_per_").replace("^2", "2")
+    return f"{name}_{u}" if u and u != "1" else name
+
+
+def field_of(short: str, unit: str) -> str:
+    return SHORT_NAMES.get(short) or unit_suffix(short, unit)
+
+
 def axis_topic(axis: str) -> str:
     return f"/axis/{axis}"
 
@@ -96,7 +118,10 @@ AXIS_SAMPLE_SCHEMA: dict = {
         **{f: _number(d, u) for f, (u, d) in DERIVED_FIELDS.items()},
         **{f: _number(d, u) for f, (u, d) in EXPERIMENT_FIELDS.items()},
     },
-    "required": ["tick", "t_s", *AXIS_FIELDS, "error_m", "state_name"],
+    # The daemon's messages (live, run --record, record) carry every property but the experiment
+    # ones; an experiment's carry what it recorded (a quasistatic run has no reference, so no
+    # desired_position_m): only tick and t_s are always there.
+    "required": ["tick", "t_s"],
 }
 
 EVENT_SCHEMA: dict = {
