@@ -1,0 +1,113 @@
+"""Item 5, Foxglove: the viz's Foxglove SDK WebSocket server, read by a plain Foxglove-protocol
+client (``websockets``, the Foxglove WebSocket protocol's subprotocol): advertise, subscribe, binary
+message-data frames (opcode 1). Every telemetry row of the daemon arrives, complete, in tick order.
+
+Daemon side: the real ``ZenohService`` over a fake runtime whose ring a 1 kHz writer fills; viz
+side: ``DaemonClient`` + ``ZenohSource`` + ``FoxgloveBridge``, as ``hydrotrack viz`` wires them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+import time
+
+import pytest
+
+pytest.importorskip("foxglove")
+websockets = pytest.importorskip("websockets")
+
+from daemon.net.client import DaemonClient  # noqa: E402
+from daemon.net.service import ZenohService  # noqa: E402
+from daemon.recording import channels as C  # noqa: E402
+from daemon.viz.foxglove_bridge import FoxgloveBridge  # noqa: E402
+from daemon.viz.source import ZenohSource  # noqa: E402
+from tests.net_support import FakeHandle, RingWriter, make_cfg, row_value  # noqa: E402
+
+pytestmark = pytest.mark.timeout(60)
+# The Foxglove WebSocket protocol; foxglove-sdk 0.30 negotiates it under the name foxglove.sdk.v1
+# (its own binary carries only that name), older servers as foxglove.websocket.v1: offer both.
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+async def foxglove_collect(url: str, topics: set[str], until, timeout_s: float = 15.0) -> tuple[dict, dict]:
+    """Subscribe to ``topics``; collect (channel topic -> [(log_time_ns, message dict)]) until
+    ``until(collected)``; returns (advertised channels by topic, collected)."""
+    got: dict[str, list] = {}
+    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        channels: dict[str, dict] = {}
+        sub_topic: dict[int, str] = {}
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, deadline - time.monotonic()))
+            if isinstance(raw, str):
+                msg = json.loads(raw)
+                if msg.get("op") == "advertise":
+                    new = []
+                    for ch in msg["channels"]:
+                        channels[ch["topic"]] = ch
+                        if ch["topic"] in topics:
+                            sid = len(sub_topic) + 1
+                            sub_topic[sid] = ch["topic"]
+                            new.append({"id": sid, "channelId": ch["id"]})
+                    if new:
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                continue
+            assert raw[0] == 0x01, f"unexpected binary opcode {raw[0]}"  # message data
+            sid, t_ns = struct.unpack_from("<IQ", raw, 1)
+            got.setdefault(sub_topic[sid], []).append((t_ns, json.loads(raw[13:])))
+            if until(got):
+                break
+    return channels, got
+
+
+def test_foxglove_client_gets_every_row_complete_and_in_order():
+    h = FakeHandle(machine="testline")
+    cfg = make_cfg()
+    svc = ZenohService(h, cfg).start()
+    client = DaemonClient(cfg, timeout_s=3.0)
+    bridge = FoxgloveBridge(h.axes, "127.0.0.1", 0)
+    source = ZenohSource(client, [bridge]).start()
+    writer = RingWriter(h.telemetry, seconds=6.0)
+    try:
+        assert bridge.port != 0
+        want = 1500
+
+        def enough(got: dict) -> bool:
+            return all(len(got.get(C.axis_topic(a), [])) >= want for a in h.axes)
+
+        async def main():
+            loop = asyncio.get_running_loop()
+            loop.call_later(0.8, writer.start)  # rows start after the client has subscribed
+            loop.call_later(1.2, lambda: h.emit("fault", None, "x", code="sensor_stale", message="test fault"))
+            return await foxglove_collect(bridge.url, {"/axis/x", "/axis/y", "/events"}, enough)
+
+        channels, got = asyncio.run(main())
+    finally:
+        writer.stop_event.set()
+        source.close()
+        bridge.close()
+        client.close()
+        svc.close()
+    # advertised with the channel table's JSON schemas
+    for topic in ("/axis/x", "/axis/y", "/events", "/status", "/faults"):
+        assert topic in channels, channels.keys()
+    ax = channels["/axis/x"]
+    assert ax["encoding"] == "json" and ax["schemaName"] == "hydrotrack.AxisSample"
+    assert json.loads(ax["schema"]) == C.AXIS_SAMPLE_SCHEMA
+    for i, a in enumerate(h.axes):
+        rows = got[C.axis_topic(a)]
+        ticks = [m["tick"] for _, m in rows]
+        assert len(ticks) >= want
+        assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), f"{a}: gap or disorder in the tick index"
+        times = [t for t, _ in rows]
+        assert times == sorted(times)
+        for _, m in rows[:50]:
+            assert set(C.AXIS_FIELDS) | {"tick", "t_s", "error_m", "state_name"} <= set(m)  # complete
+            j = C.AXIS_FIELDS.index("p_head_Pa")
+            assert m["p_head_Pa"] == pytest.approx(row_value(m["tick"], i, j), abs=1e-6)
+            assert m["error_m"] == pytest.approx(m["desired_position_m"] - m["position_m"], abs=1e-9)
+            assert m["state_name"] == "ENABLED"
+    assert any(m["kind"] == "fault" for _, m in got.get("/events", []))
