@@ -30,8 +30,8 @@ function makePlots() {
     const p2 = document.createElement("div"); p2.id = `plot-err-${a}`; box.appendChild(p2);
     plots[a].err = new uPlot({ title: `axis ${a}: following error (mm) and valve current (mA)`, width, height: 200,
       scales: { x: { time: false }, mm: {}, mA: {} },
-      series: [{ label: "loop s" }, { label: "error mm", stroke: "#c62828", scale: "mm", width: 1 },
-               { label: "current mA", stroke: "#6a1b9a", scale: "mA", width: 1 }],
+      series: [{ label: "loop s" }, { label: "error mm", stroke: "#c62828", scale: "mm", width: 2 },
+               { label: "current mA", stroke: "#2e7d32", scale: "mA", width: 1, dash: [4, 3] }],
       axes: [{}, { scale: "mm", label: "mm" }, { scale: "mA", label: "mA", side: 1, grid: { show: false } }] },
       [[], [], []], p2);
   }
