@@ -10,7 +10,7 @@ all: test
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,viz]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -18,9 +18,11 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
-# The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py).
+# The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py),
+# with the live view (hydrotrack viz) beside them: it prints the operator page and Foxglove URLs.
+# DEMO_ARGS="--linger-s 60" keeps it all up a minute after the last fish, to look at.
 demo: $(STAMP)
-	$(BIN)/python -m daemon.demo.run --out demo-out
+	$(BIN)/python -m daemon.demo.run --out demo-out $(DEMO_ARGS)
 
 # The paper's experiment (PD vs acceleration feedback on one quintic move), table and plots.
 compare: $(STAMP)

@@ -111,3 +111,35 @@ def test_foxglove_client_gets_every_row_complete_and_in_order():
             assert m["error_m"] == pytest.approx(m["desired_position_m"] - m["position_m"], abs=1e-9)
             assert m["state_name"] == "ENABLED"
     assert any(m["kind"] == "fault" for _, m in got.get("/events", []))
+
+
+def _paths(node, out: list[str]) -> list[str]:
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if k in ("value", "topicPath") and isinstance(v, str):
+                out.append(v)
+            else:
+                _paths(v, out)
+    elif isinstance(node, list):
+        for v in node:
+            _paths(v, out)
+    return out
+
+
+def test_shipped_layout_is_the_generated_one_and_names_only_real_signals():
+    from daemon.viz.layout import DEFAULT_PATH, build
+
+    shipped = json.loads(DEFAULT_PATH.read_text())
+    assert shipped == build(), "config/foxglove-layout.json is stale: python -m daemon.viz.layout"
+    paths = _paths(shipped, [])
+    topics = {"/axis/x", "/axis/y", C.EVENTS_TOPIC, C.STATUS_TOPIC, C.FAULTS_TOPIC}
+    fields = set(C.AXIS_SAMPLE_SCHEMA["properties"])
+    for p in paths:
+        topic, _, field = p.partition(".")
+        assert topic in topics, p
+        if topic.startswith("/axis/"):
+            assert field in fields, p
+    for a in ("x", "y"):  # what commissioning an axis needs, side by side
+        for f in ("position_m", "desired_position_m", "error_m", "velocity_m_per_s", "current_A", "p_head_Pa",
+                  "p_rod_Pa", "force_N", "friction_N", "accel_m_per_s2", "state_name"):
+            assert f"/axis/{a}.{f}" in paths

@@ -178,6 +178,10 @@ class McapRecorder:
         with self._lock:
             if self.sink is None or self.sink.closed:
                 return
+            if self.sink.anchor is None:
+                if self.ring.anchor is None:
+                    return  # the loop has not started: no time to file it under yet
+                self.sink.anchor = self.ring.anchor
             self.sink.write_json(C.STATUS_TOPIC, t, st)
             key = json.dumps(st.get("faults") or [], sort_keys=True, default=str)
             if key != self._faults_key:
@@ -190,6 +194,8 @@ class McapRecorder:
 
         with self._lock:
             if self.sink is not None and not self.sink.closed:
+                if self.sink.anchor is None:
+                    self.sink.anchor = self.ring.anchor
                 self._event_seq += 1
                 self.sink.write_json(C.EVENTS_TOPIC, ev.t_s, event_json(ev, self._event_seq, "runtime", self.ring.anchor))
 

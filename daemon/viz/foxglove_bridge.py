@@ -56,6 +56,8 @@ class FoxgloveBridge:
         ch = self.axis_channels[axis]
         utc0 = b.loop_start_utc_ns
         self._utc0 = utc0 or self._utc0
+        if not ch.has_sinks():  # no Foxglove client subscribed: encode nothing (the viz stays light)
+            return
         t_s = b.t_s
         msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64))
         for t, m in zip(t_s.tolist(), msgs):

@@ -13,6 +13,8 @@ import threading
 import time
 from collections import OrderedDict, deque
 
+import numpy as np
+
 from daemon.net.telemetry_codec import FIELDS, TelemetryBatch
 from daemon.recording import channels as C
 
@@ -47,10 +49,11 @@ class Hub:
             self.rows_in += b.row_count
             nxt = self._next_t[axis]
             pend = self._pending[axis]
-            for i in range(b.row_count):
-                if t[i] >= nxt:
-                    pend.append(self._row(int(ticks[i]), float(t[i]), rows[i]))
-                    nxt = float(t[i]) + self.period_s
+            i = int(np.searchsorted(t, nxt))  # only the rows the decimation keeps are touched in Python
+            while i < b.row_count:
+                pend.append(self._row(int(ticks[i]), float(t[i]), rows[i]))
+                nxt = float(t[i]) + self.period_s
+                i = int(np.searchsorted(t, nxt))
             self._next_t[axis] = nxt
             self.latest[axis] = self._row(int(ticks[-1]), float(t[-1]), rows[-1])
             if b.loop_start_utc_ns and self.anchor is None:  # status has the full anchor; this until then
