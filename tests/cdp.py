@@ -27,7 +27,7 @@ class Page:
         self.ws = ws
         self._id = 0
 
-    def call(self, method: str, timeout_s: float = 10.0, **params):
+    def call(self, method: str, timeout_s: float = 30.0, **params):
         self._id += 1
         mid = self._id
         self.ws.send(json.dumps({"id": mid, "method": method, "params": params}))

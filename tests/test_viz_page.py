@@ -103,10 +103,13 @@ def test_operator_page_live_commands_targets_and_a_fault_within_a_second(live_ri
         assert page.eval("hv.faults.length") == 0
 
         # a fault in the emulator: on the page within a second
+        t_inject = time.time()
         emu_request(emu.host, emu.port, "fault", 2.0, kind="dropout", axis="x")
-        _, waited_s = page.wait_for("hv.faults.length > 0", 5.0, poll_s=0.01)
-        print(f"\nfault on the page {waited_s * 1e3:.0f} ms after the emulator acknowledged the injection")
-        assert waited_s < 1.0
+        page.wait_for("hv.faults.length > 0", 5.0, poll_s=0.01)
+        # when the page itself drew it (its wall clock, same machine), not when our polling noticed
+        shown_s = page.eval("hv.faultShownAtMs") / 1e3 - t_inject
+        print(f"\nfault on the page {shown_s * 1e3:.0f} ms after the injection was sent")
+        assert 0 < shown_s < 1.0
         text = page.eval("document.getElementById('faults').textContent")
         assert "sensor_implausible" in text and "axis x" in text, text
         page.wait_for("document.getElementById('machine-state').textContent === 'FAULT'", 2.0)

@@ -73,6 +73,7 @@ function renderAxes(f) {
 }
 
 function renderFaults(faults) {
+  if (faults.length && !hv.faults.length) hv.faultShownAtMs = Date.now();  // wall clock: when the operator saw it
   hv.faults = faults;
   const box = $("fault-box");
   box.className = faults.length ? "bad" : "ok";
