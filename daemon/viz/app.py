@@ -16,7 +16,8 @@ from pathlib import Path
 def read_token(path: Path | None) -> str | None:
     """The command token: ``--token-file`` (first line), else ``$HYDROTRACK_VIZ_TOKEN``; None: read-only."""
     if path is not None:
-        token = path.read_text().strip().splitlines()[0].strip() if path.read_text().strip() else ""
+        lines = path.read_text().strip().splitlines()
+        token = lines[0].strip() if lines else ""
         if len(token) < 16:
             raise ValueError(f"{path}: the command token must be at least 16 characters")
         return token

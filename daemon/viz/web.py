@@ -6,7 +6,7 @@ Commands: refused with 403 when no token is configured (the page is read-only), 
 request's ``Authorization: Bearer <token>`` is missing or wrong (compared in constant time,
 ``hmac.compare_digest``), so a page open in some browser cannot command the machine by itself.
 Requests whose Host header names neither this server's address nor localhost are refused (a DNS
-rebinding page would otherwise reach a loopback server).
+rebinding page would otherwise reach a loopback server) while the server listens on loopback.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from daemon.viz.hub import Hub
 
 STATIC = Path(__file__).with_name("static")
 COMMANDS = ("enable", "disable", "reset", "controller")
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
 log = logging.getLogger("hydrotrack.viz")
 
 
@@ -60,7 +61,7 @@ class WebServer:
     @web.middleware
     async def _host_check(self, request: web.Request, handler):
         host = (request.host or "").rsplit(":", 1)[0].strip("[]")
-        if host not in (self.host, "127.0.0.1", "localhost", "::1"):
+        if self.host in LOOPBACK and host not in LOOPBACK:
             return web.json_response({"ok": False, "error": f"unexpected Host {request.host!r}"}, status=421)
         return await handler(request)
 
@@ -69,7 +70,7 @@ class WebServer:
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
-        self.port = site._server.sockets[0].getsockname()[1]  # the bound port when 0 was asked for
+        self.port = self._runner.addresses[0][1]  # the bound port when 0 was asked for
         self._task = asyncio.create_task(self._push())
 
     async def stop(self) -> None:
