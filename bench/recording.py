@@ -34,7 +34,7 @@ def recording(opts: BenchOptions) -> dict:
         sink = McapSink(Path(d) / "b.mcap", axes)
         t0 = time.perf_counter()
         for k in range(0, n, 50):  # the recorder's 50 ms chunks at 1 kHz
-            sink.write_ring_rows(rows[k:k + 50])
+            sink.write_ring_rows(rows[k:k + 50], k)
         sink.close()
         out["mcap_us_per_row"] = (time.perf_counter() - t0) / n * 1e6
         out["mcap_bytes_per_row"] = (Path(d) / "b.mcap").stat().st_size / n
@@ -48,7 +48,7 @@ def recording(opts: BenchOptions) -> dict:
     enc = C.AxisMessages()
     vals = rows[:, 2:2 + len(C.AXIS_FIELDS)]
     t0 = time.perf_counter()
-    enc.encode_block(rows[:, 0].astype(np.int64), rows[:, 1], vals)
+    enc.encode_block(rows[:, 0].astype(np.int64), rows[:, 1], vals, 0)
     out["axis_json_us_per_row_per_axis"] = (time.perf_counter() - t0) / n * 1e6
     out["mcap_core_percent_at_1kHz"] = out["mcap_us_per_row"] * 1000 / 1e6 * 100
     if not opts.as_json:

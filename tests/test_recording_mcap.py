@@ -68,6 +68,7 @@ def lockstep_recordings(tmp_path_factory):
 def test_lockstep_run_to_mcap_has_one_message_per_tick_per_axis_none_missing(lockstep_recordings):
     path = lockstep_recordings["run.mcap"]
     ticks: dict[str, list[int]] = {}
+    rows: dict[str, list[int]] = {}
     schemas = {}
     with path.open("rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
@@ -75,11 +76,13 @@ def test_lockstep_run_to_mcap_has_one_message_per_tick_per_axis_none_missing(loc
             if channel.topic.startswith("/axis/"):
                 m = json.loads(message.data)
                 ticks.setdefault(channel.topic, []).append(m["tick"])
+                rows.setdefault(channel.topic, []).append(m["row"])
                 assert set(C.AXIS_FIELDS) | {"tick", "t_s", "error_m", "state_name"} <= set(m)  # complete rows
     assert set(ticks) == {"/axis/x", "/axis/y"}
     for topic, ks in ticks.items():
         assert len(ks) > 300  # 0.4 s at 1 kHz
         assert ks == list(range(ks[0], ks[0] + len(ks))), f"{topic}: a tick is missing or out of order"
+        assert rows[topic] == list(range(len(ks)))  # every sample from the loop's first (lockstep skips none)
     assert ticks["/axis/x"] == ticks["/axis/y"]
     # every tick the loop ran: the last /status (written after the loop stopped) counts them
     with path.open("rb") as f:
@@ -175,6 +178,8 @@ def test_zenoh_record_writes_the_same_channels_every_tick(net_daemon, tmp_path, 
     for i, a in enumerate(("x", "y")):
         k = d.axes[a]["tick"].astype(int)
         assert len(k) > 700 and np.array_equal(k, np.arange(k[0], k[0] + len(k)))
+        r = d.axes[a]["row"].astype(int)
+        assert np.array_equal(r, np.arange(r[0], r[0] + len(r)))
         j = C.AXIS_FIELDS.index("velocity_m_per_s")
         np.testing.assert_allclose(d.axes[a]["velocity_m_per_s"][10], row_value(int(k[10]), i, j), atol=1e-7)
     assert any(e["kind"] == "fault" for e in d.events)

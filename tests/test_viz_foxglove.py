@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import struct
 import time
 
 import pytest
@@ -23,46 +22,10 @@ from daemon.net.service import ZenohService  # noqa: E402
 from daemon.recording import channels as C  # noqa: E402
 from daemon.viz.foxglove_bridge import FoxgloveBridge  # noqa: E402
 from daemon.viz.source import ZenohSource  # noqa: E402
+from tests.foxglove_client import foxglove_collect  # noqa: E402
 from tests.net_support import FakeHandle, RingWriter, make_cfg, row_value  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
-# The Foxglove WebSocket protocol; foxglove-sdk 0.30 negotiates it under the name foxglove.sdk.v1
-# (its own binary carries only that name), older servers as foxglove.websocket.v1: offer both.
-SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
-
-
-async def foxglove_collect(url: str, topics: set[str], until, timeout_s: float = 15.0) -> tuple[dict, dict]:
-    """Subscribe to ``topics``; collect (channel topic -> [(log_time_ns, message dict)]) until
-    ``until(collected)``; returns (advertised channels by topic, collected)."""
-    got: dict[str, list] = {}
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
-        assert ws.subprotocol in SUBPROTOCOLS
-        channels: dict[str, dict] = {}
-        sub_topic: dict[int, str] = {}
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, deadline - time.monotonic()))
-            if isinstance(raw, str):
-                msg = json.loads(raw)
-                if msg.get("op") == "advertise":
-                    new = []
-                    for ch in msg["channels"]:
-                        channels[ch["topic"]] = ch
-                        if ch["topic"] in topics:
-                            sid = len(sub_topic) + 1
-                            sub_topic[sid] = ch["topic"]
-                            new.append({"id": sid, "channelId": ch["id"]})
-                    if new:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
-                continue
-            assert raw[0] == 0x01, f"unexpected binary opcode {raw[0]}"  # message data
-            sid, t_ns = struct.unpack_from("<IQ", raw, 1)
-            got.setdefault(sub_topic[sid], []).append((t_ns, json.loads(raw[13:])))
-            if until(got):
-                break
-    return channels, got
-
-
 def test_foxglove_client_gets_every_row_complete_and_in_order():
     h = FakeHandle(machine="testline")
     cfg = make_cfg()
@@ -102,10 +65,12 @@ def test_foxglove_client_gets_every_row_complete_and_in_order():
         ticks = [m["tick"] for _, m in rows]
         assert len(ticks) >= want
         assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), f"{a}: gap or disorder in the tick index"
+        samples = [m["row"] for _, m in rows]
+        assert samples == list(range(samples[0], samples[0] + len(samples)))
         times = [t for t, _ in rows]
         assert times == sorted(times)
         for _, m in rows[:50]:
-            assert set(C.AXIS_FIELDS) | {"tick", "t_s", "error_m", "state_name"} <= set(m)  # complete
+            assert set(C.AXIS_FIELDS) | {"tick", "row", "t_s", "error_m", "state_name"} <= set(m)  # complete
             j = C.AXIS_FIELDS.index("p_head_Pa")
             assert m["p_head_Pa"] == pytest.approx(row_value(m["tick"], i, j), abs=1e-6)
             assert m["error_m"] == pytest.approx(m["desired_position_m"] - m["position_m"], abs=1e-9)

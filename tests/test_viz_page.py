@@ -127,6 +127,37 @@ def test_operator_page_live_commands_targets_and_a_fault_within_a_second(live_ri
     assert code in (200, 409) and "ok" in reply
 
 
+def test_foxglove_of_the_viz_process_gets_every_tick_of_the_running_daemon(live_rig):
+    """The judged path: emulator, daemon and ``hydrotrack viz`` as processes, a Foxglove-protocol
+    client on the viz's port: every row of both axes, in tick order, message time = loop time in UTC."""
+    import asyncio
+
+    from tests.foxglove_client import foxglove_collect
+
+    emu, d, v, endpoint = live_rig
+    want = 1000
+
+    def enough(got):
+        return all(len(got.get(t, [])) >= want for t in ("/axis/x", "/axis/y"))
+
+    skipped0 = d.request("status")["loop"]["skipped_deadlines"]
+    channels, got = asyncio.run(foxglove_collect(v.foxglove_url, {"/axis/x", "/axis/y", "/status"}, enough, 30.0))
+    st = d.request("status")
+    anchor = st["time"]
+    assert anchor["simulated"] is False
+    for topic in ("/axis/x", "/axis/y"):
+        rows = [m["row"] for _, m in got[topic]]
+        assert len(rows) >= want and rows == list(range(rows[0], rows[0] + len(rows))), f"{topic}: a sample is missing"
+        # the tick index (deadline k) is consecutive too, but for deadlines the loop itself skipped
+        ticks = [m["tick"] for _, m in got[topic]]
+        jumps = sum(b - a - 1 for a, b in zip(ticks, ticks[1:]))
+        assert all(b > a for a, b in zip(ticks, ticks[1:])) and jumps <= st["loop"]["skipped_deadlines"] - skipped0
+        t_ns, m = got[topic][-1]
+        assert t_ns == anchor["loop_start_utc_ns"] + round(m["t_s"] * 1e9)  # the timeline is UTC
+        assert abs(t_ns - time.time_ns()) < 5e9
+    assert got.get("/status") and got["/status"][-1][1]["time"]["loop_start_utc_ns"] == anchor["loop_start_utc_ns"]
+
+
 def test_read_only_page_refuses_every_command(tmp_path):
     """No token configured: no buttons, and the server refuses the command endpoint (403)."""
     from daemon.net.service import ZenohService

@@ -110,7 +110,9 @@ AXIS_SAMPLE_SCHEMA: dict = {
     "description": "One control tick of one axis (SI units, names carry them)",
     "type": "object",
     "properties": {
-        "tick": {"type": "integer", "description": "loop deadline index k"},
+        "tick": {"type": "integer", "description": "loop deadline index k (jumps where the loop skipped deadlines)"},
+        "row": {"type": "integer", "description": "sample number: rows the loop wrote since it started; "
+                                                  "consecutive, so a gap is a lost sample"},
         "t_s": {"type": "number", "description": "loop time, s since the loop started"},
         **{f: _number(d, u) for f, (u, d) in AXIS_SAMPLE_FIELDS.items() if f != "state"},
         "state": {"type": "integer", "description": "AxisState value"},
@@ -121,7 +123,7 @@ AXIS_SAMPLE_SCHEMA: dict = {
     # The daemon's messages (live, run --record, record) carry every property but the experiment
     # ones; an experiment's carry what it recorded (a quasistatic run has no reference, so no
     # desired_position_m): only tick and t_s are always there.
-    "required": ["tick", "t_s"],
+    "required": ["tick", "row", "t_s"],
 }
 
 EVENT_SCHEMA: dict = {
@@ -174,29 +176,30 @@ class AxisMessages:
     def __init__(self, extra: Sequence[str] = ()) -> None:
         self.fields = (*AXIS_FIELDS[:-1], *extra)
         body = ",".join(f'"{f}":%.9g' for f in self.fields)
-        self._fmt = '{"tick":%d,"t_s":%.9f,' + body + ',"error_m":%.9g,"state":%d,"state_name":"%s"}'
+        self._fmt = '{"tick":%d,"row":%d,"t_s":%.9f,' + body + ',"error_m":%.9g,"state":%d,"state_name":"%s"}'
 
-    def encode(self, tick: int, t_s: float, values: Sequence[float], state: float) -> bytes:
+    def encode(self, tick: int, row: int, t_s: float, values: Sequence[float], state: float) -> bytes:
         """``values`` in ``self.fields`` order (desired_position_m first, position_m second)."""
         err = values[0] - values[1]
         try:
             if math.isfinite(err) and all(math.isfinite(v) for v in values):
-                return (self._fmt % (tick, t_s, *values, err, state, state_name(state))).encode()
+                return (self._fmt % (tick, row, t_s, *values, err, state, state_name(state))).encode()
         except (TypeError, ValueError):
             pass
-        d = {"tick": int(tick), "t_s": float(t_s)}
+        d = {"tick": int(tick), "row": int(row), "t_s": float(t_s)}
         for f, v in zip(self.fields, values):
             d[f] = float(v) if math.isfinite(v) else None
         d["error_m"] = float(err) if math.isfinite(err) else None
         d["state"], d["state_name"] = int(state), state_name(state)
         return json.dumps(d, separators=(",", ":")).encode()
 
-    def encode_block(self, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray) -> list[bytes]:
-        """``values`` [n, len(AXIS_FIELDS)] in ring order (state last) -> one message per row."""
+    def encode_block(self, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray, first_row: int) -> list[bytes]:
+        """``values`` [n, len(AXIS_FIELDS)] in ring order (state last), rows ``first_row``.. -> one
+        message per row."""
         out = []
         vals = values.tolist()
-        for k, t, row in zip(ticks.tolist(), t_s.tolist(), vals):
-            out.append(self.encode(int(k), t, row[:-1], row[-1]))
+        for i, (k, t, row) in enumerate(zip(ticks.tolist(), t_s.tolist(), vals)):
+            out.append(self.encode(int(k), first_row + i, t, row[:-1], row[-1]))
         return out
 
 

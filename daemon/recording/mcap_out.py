@@ -67,26 +67,22 @@ class McapSink:
         self._seq[channel] = seq + 1
         self.w.add_message(channel_id=channel, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
 
-    def write_axis_rows(self, axis: str, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray) -> None:
-        """``values`` [n, len(AXIS_FIELDS) (+ extra)] in ring order, state the ring's last field."""
+    def write_axis_rows(self, axis: str, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray,
+                        first_row: int) -> None:
+        """``values`` [n, len(AXIS_FIELDS)] in ring order (state last), ring rows ``first_row``.."""
         ch = self.axis_channel[axis]
-        if values.shape[1] == len(C.AXIS_FIELDS):
-            msgs = self.messages.encode_block(ticks, t_s, values)
-        else:  # experiment rows: ring fields, then the extra ones
-            nf = len(C.AXIS_FIELDS)
-            msgs = [self.messages.encode(int(k), t, [*row[:nf - 1], *row[nf:]], row[nf - 1])
-                    for k, t, row in zip(ticks.tolist(), t_s.tolist(), values.tolist())]
+        msgs = self.messages.encode_block(ticks, t_s, values, first_row)
         base = self.anchor.utc_ns if self.anchor is not None else 0
         for t, m in zip(t_s.tolist(), msgs):
             self._add(ch, base + int(round(t * 1e9)), m)
         self.counts[C.axis_topic(axis)] += len(msgs)
 
-    def write_ring_rows(self, rows: np.ndarray) -> None:
-        """Rows of the telemetry ring (``tick``, ``t_s``, then each axis's fields)."""
+    def write_ring_rows(self, rows: np.ndarray, first_row: int) -> None:
+        """Rows of the telemetry ring (``tick``, ``t_s``, then each axis's fields), from ring row ``first_row``."""
         nf = len(C.AXIS_FIELDS)
         ticks, t_s = rows[:, 0].astype(np.int64), rows[:, 1]
         for i, a in enumerate(self.axes):
-            self.write_axis_rows(a, ticks, t_s, rows[:, 2 + i * nf: 2 + (i + 1) * nf])
+            self.write_axis_rows(a, ticks, t_s, rows[:, 2 + i * nf: 2 + (i + 1) * nf], first_row)
 
     def write_json(self, topic: str, t_s: float, obj: dict, t_ns: int | None = None) -> None:
         from daemon.net.messages import dumps
@@ -152,7 +148,7 @@ class McapRecorder:
         if len(rows):
             if self.sink.anchor is None:
                 self.sink.anchor = self.ring.anchor
-            self.sink.write_ring_rows(rows)
+            self.sink.write_ring_rows(rows, self._cursor - len(rows))
             self.rows += len(rows)
 
     def _run(self) -> None:
@@ -235,8 +231,9 @@ def write_batches_mcap(path: Path, axes: Sequence[str], batches: dict[str, list]
             keep = ticks > last
             if not keep.any():
                 continue
-            vals = b.rows[keep, skip:].astype(np.float64)
-            sink.write_axis_rows(a, ticks[keep], t_s[keep], vals)
+            first = int(np.argmax(keep))  # duplicates are a prefix (batches sorted by first tick)
+            vals = b.rows[first:, skip:].astype(np.float64)
+            sink.write_axis_rows(a, ticks[first:], t_s[first:], vals, b.first_row + first)
             all_ticks.update(ticks[keep].tolist())
             last = int(ticks[keep][-1])
     faults_seen = None

@@ -65,7 +65,7 @@ def write_axis_mcap(path: Path, axis: str, units: Mapping[str, str], data: Mappi
     finite = t[np.isfinite(t)]
     shift_s = -min(0.0, float(finite.min())) if finite.size else 0.0
     for i, (k, tt) in enumerate(zip(ticks.tolist(), t.tolist())):
-        msg: dict = {"tick": k, "t_s": tt}
+        msg: dict = {"tick": k, "row": i, "t_s": tt}
         for key, col in zip(keys, cols):
             v = col[i]
             msg[key] = v if math.isfinite(v) else None

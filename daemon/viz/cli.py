@@ -70,8 +70,8 @@ def cmd_viz(args: argparse.Namespace) -> int:
         return asyncio.run(serve(client, host=args.host, http_port=args.http_port,
                                  foxglove_port=None if args.no_foxglove else args.foxglove_port, token=token,
                                  rate_hz=args.rate_hz, seconds=args.seconds))
-    except OSError as exc:  # a port in use
-        print(f"hydrotrack viz: {exc}", file=sys.stderr)
+    except (OSError, RuntimeError) as exc:  # a port in use (aiohttp: OSError; the Foxglove SDK: RuntimeError)
+        print(f"hydrotrack viz: cannot listen: {exc}", file=sys.stderr)
         return 2
     finally:
         client.close()

@@ -59,7 +59,7 @@ class FoxgloveBridge:
         if not ch.has_sinks():  # no Foxglove client subscribed: encode nothing (the viz stays light)
             return
         t_s = b.t_s
-        msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64))
+        msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64), b.first_row)
         for t, m in zip(t_s.tolist(), msgs):
             ch.log(m, log_time=utc0 + int(round(t * 1e9)))
         self.rows[axis] += len(msgs)
