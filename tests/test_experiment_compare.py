@@ -59,6 +59,16 @@ def test_json_output_matches_the_metrics(runs, capsys, tmp_path):
             "fig18_position_error.png"} <= names
     header = (tmp_path / "compare_pd.csv").read_text().splitlines()[0]
     assert header.startswith("tick,t_s,x.desired_position_m,x.desired_velocity_m_per_s")
+    # the MCAP beside it holds the same record under the same names (daemon/recording/channels.py)
+    from daemon.recording.reader import load, mcap_summary
+
+    m, c = load(tmp_path / "compare_pd.mcap"), load(tmp_path / "compare_pd.csv")
+    n = len(c.axes["x"]["t_s"])
+    assert n == runs[ControllerKind.PD].recording.n and mcap_summary(tmp_path / "compare_pd.mcap")["channels"][0][
+        "messages"] == n
+    for f in ("t_s", "position_m", "desired_position_m", "current_A", "true_position_m", "friction_N"):
+        np.testing.assert_allclose(m.axes["x"][f], c.axes["x"][f], rtol=1e-8, atol=1e-15, err_msg=f)
+    assert np.array_equal(m.axes["x"]["row"], np.arange(n))
 
 
 def test_gain_search_disqualifies_a_limit_cycling_pd(cfg):
