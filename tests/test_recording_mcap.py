@@ -20,9 +20,9 @@ import pytest
 pytest.importorskip("mcap")
 from mcap.reader import make_reader  # noqa: E402
 
-from daemon.cli import main  # noqa: E402
-from daemon.recording import channels as C  # noqa: E402
-from daemon.recording.reader import load, mcap_summary  # noqa: E402
+from daemon.cli import main
+from daemon.recording import channels as C
+from daemon.recording.reader import load, mcap_summary
 from tests.net_support import RingWriter, row_value  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
@@ -150,20 +150,18 @@ def net_daemon():
     from daemon.net.service import ZenohService
     from tests.net_support import FakeHandle, free_port
 
-    port = free_port()
-    conf = None
-    h = FakeHandle(machine="testline")
     from tests.net_support import make_cfg
 
+    port = free_port()
+    h = FakeHandle(machine="testline")
     cfg = make_cfg(port)
     svc = ZenohService(h, cfg).start()
     yield h, cfg, port
     svc.close()
-    del conf
 
 
 def test_zenoh_record_writes_the_same_channels_every_tick(net_daemon, tmp_path, capsys):
-    h, cfg, port = net_daemon
+    h, _cfg, port = net_daemon
     conf = tmp_path / "c.toml"
     conf.write_text(f'machine = "testline"\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     out = tmp_path / "rec.mcap"

@@ -10,19 +10,18 @@ from __future__ import annotations
 
 import asyncio
 import json
-import time
 
 import pytest
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
 
-from daemon.net.client import DaemonClient  # noqa: E402
-from daemon.net.service import ZenohService  # noqa: E402
-from daemon.recording import channels as C  # noqa: E402
-from daemon.viz.foxglove_bridge import FoxgloveBridge  # noqa: E402
-from daemon.viz.source import ZenohSource  # noqa: E402
-from tests.foxglove_client import foxglove_collect  # noqa: E402
+from daemon.net.client import DaemonClient
+from daemon.net.service import ZenohService
+from daemon.recording import channels as C
+from daemon.viz.foxglove_bridge import FoxgloveBridge
+from daemon.viz.source import ZenohSource
+from tests.foxglove_client import foxglove_collect
 from tests.net_support import FakeHandle, RingWriter, make_cfg, row_value  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)

@@ -18,7 +18,6 @@ import shutil
 import time
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import pytest
 
@@ -26,13 +25,13 @@ pytest.importorskip("aiohttp")
 pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 
-from daemon.config import default_config_path, load_config  # noqa: E402
-from daemon.demo.run import free_tcp_port  # noqa: E402
-from daemon.experiments.emulator_process import emulator_process  # noqa: E402
-from daemon.net.client import DaemonClient  # noqa: E402
-from daemon.runtime.process import daemon_process  # noqa: E402
-from daemon.viz.process import viz_process  # noqa: E402
-from plant_emulator.control_channel import request as emu_request  # noqa: E402
+from daemon.config import default_config_path, load_config
+from daemon.demo.run import free_tcp_port
+from daemon.experiments.emulator_process import emulator_process
+from daemon.net.client import DaemonClient
+from daemon.runtime.process import daemon_process
+from daemon.viz.process import viz_process
+from plant_emulator.control_channel import request as emu_request
 from tests.cdp import chromium_page, chromium_path  # noqa: E402
 
 pytestmark = [pytest.mark.timeout(180),
@@ -134,14 +133,14 @@ def test_foxglove_of_the_viz_process_gets_every_tick_of_the_running_daemon(live_
 
     from tests.foxglove_client import foxglove_collect
 
-    emu, d, v, endpoint = live_rig
+    _emu, d, v, _endpoint = live_rig
     want = 1000
 
     def enough(got):
         return all(len(got.get(t, [])) >= want for t in ("/axis/x", "/axis/y"))
 
     skipped0 = d.request("status")["loop"]["skipped_deadlines"]
-    channels, got = asyncio.run(foxglove_collect(v.foxglove_url, {"/axis/x", "/axis/y", "/status"}, enough, 30.0))
+    _, got = asyncio.run(foxglove_collect(v.foxglove_url, {"/axis/x", "/axis/y", "/status"}, enough, 30.0))
     st = d.request("status")
     anchor = st["time"]
     assert anchor["simulated"] is False

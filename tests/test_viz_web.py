@@ -12,10 +12,10 @@ import pytest
 
 aiohttp = pytest.importorskip("aiohttp")
 
-from daemon.net.keys import KeySpace  # noqa: E402
-from daemon.net.telemetry_codec import decode_batch, encode_batch  # noqa: E402
-from daemon.recording import channels as C  # noqa: E402
-from daemon.viz.hub import Hub  # noqa: E402
+from daemon.net.keys import KeySpace
+from daemon.net.telemetry_codec import decode_batch, encode_batch
+from daemon.recording import channels as C
+from daemon.viz.hub import Hub
 from daemon.viz.web import WebServer  # noqa: E402
 
 pytestmark = pytest.mark.timeout(30)

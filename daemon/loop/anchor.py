@@ -32,7 +32,7 @@ class TimeAnchor:
 
     def utc_ns_at(self, t_s: float) -> int:
         """UTC of loop time ``t_s`` (meaningful in real time; in lockstep, start + simulated time)."""
-        return self.utc_ns + int(round(t_s * 1e9))
+        return self.utc_ns + round(t_s * 1e9)
 
     def as_json(self) -> dict:
         return {"loop_start_utc": iso_utc(self.utc_ns), "loop_start_utc_ns": self.utc_ns,

@@ -60,7 +60,7 @@ class McapSink:
 
     def log_time_ns(self, t_s: float) -> int:
         a = self.anchor
-        return int(round(t_s * 1e9)) + (a.utc_ns if a is not None else 0)
+        return round(t_s * 1e9) + (a.utc_ns if a is not None else 0)
 
     def _add(self, channel: int, t_ns: int, data: bytes) -> None:
         seq = self._seq.get(channel, 0)
@@ -74,7 +74,7 @@ class McapSink:
         msgs = self.messages.encode_block(ticks, t_s, values, first_row)
         base = self.anchor.utc_ns if self.anchor is not None else 0
         for t, m in zip(t_s.tolist(), msgs):
-            self._add(ch, base + int(round(t * 1e9)), m)
+            self._add(ch, base + round(t * 1e9), m)
         self.counts[C.axis_topic(axis)] += len(msgs)
 
     def write_ring_rows(self, rows: np.ndarray, first_row: int) -> None:

@@ -61,14 +61,14 @@ class FoxgloveBridge:
         t_s = b.t_s
         msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64), b.first_row)
         for t, m in zip(t_s.tolist(), msgs):
-            ch.log(m, log_time=utc0 + int(round(t * 1e9)))
+            ch.log(m, log_time=utc0 + round(t * 1e9))
         self.rows[axis] += len(msgs)
 
     def _t_ns(self, msg: dict) -> int:
         t = msg.get("t_utc_ns")
         if isinstance(t, int):
             return t
-        return self._utc0 + int(round(float(msg.get("t_s") or 0.0) * 1e9))
+        return self._utc0 + round(float(msg.get("t_s") or 0.0) * 1e9)
 
     def on_event(self, ev: dict) -> None:
         from daemon.net.messages import dumps
