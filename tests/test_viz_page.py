@@ -58,7 +58,10 @@ def live_rig(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN + "\n")
-    with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0) as emu:
+    # The valve-amplifier watchdog at 200 ms, not the demo's 20: on this shared 2-core VM the loop
+    # was seen to stall past 20 ms, and a fail-safe fault then would spoil the page's checks (the
+    # watchdog has its own tests in test_runtime_hil).
+    with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=200.0) as emu:
         sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}",
                 "--set", f'zenoh.listen=["{endpoint}"]']
         with daemon_process(config, tmp_path / "ctl.sock", extra=sets) as d:
@@ -153,7 +156,7 @@ def test_foxglove_of_the_viz_process_gets_every_tick_of_the_running_daemon(live_
         assert all(b > a for a, b in zip(ticks, ticks[1:])) and jumps <= st["loop"]["skipped_deadlines"] - skipped0
         t_ns, m = got[topic][-1]
         assert t_ns == anchor["loop_start_utc_ns"] + round(m["t_s"] * 1e9)  # the timeline is UTC
-        assert abs(t_ns - time.time_ns()) < 5e9
+        assert abs(t_ns - time.time_ns()) < 120e9  # UTC of now, not loop time from 1970 (a stalled test reads late)
     assert got.get("/status") and got["/status"][-1][1]["time"]["loop_start_utc_ns"] == anchor["loop_start_utc_ns"]
 
 

@@ -62,7 +62,8 @@ class McapSink:
         a = self.anchor
         return round(t_s * 1e9) + (a.utc_ns if a is not None else 0)
 
-    def _add(self, channel: int, t_ns: int, data: bytes) -> None:
+    def add_message(self, channel: int, t_ns: int, data: bytes) -> None:
+        """One message on ``channel`` (an id from ``axis_channel`` or ``topic_channel``), its own sequence."""
         seq = self._seq.get(channel, 0)
         self._seq[channel] = seq + 1
         self.w.add_message(channel_id=channel, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
@@ -74,7 +75,7 @@ class McapSink:
         msgs = self.messages.encode_block(ticks, t_s, values, first_row)
         base = self.anchor.utc_ns if self.anchor is not None else 0
         for t, m in zip(t_s.tolist(), msgs):
-            self._add(ch, base + round(t * 1e9), m)
+            self.add_message(ch, base + round(t * 1e9), m)
         self.counts[C.axis_topic(axis)] += len(msgs)
 
     def write_ring_rows(self, rows: np.ndarray, first_row: int) -> None:
@@ -87,7 +88,7 @@ class McapSink:
     def write_json(self, topic: str, t_s: float, obj: dict, t_ns: int | None = None) -> None:
         from daemon.net.messages import dumps
 
-        self._add(self.topic_channel[topic], self.log_time_ns(t_s) if t_ns is None else t_ns, dumps(obj))
+        self.add_message(self.topic_channel[topic], self.log_time_ns(t_s) if t_ns is None else t_ns, dumps(obj))
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def close(self, metadata: dict | None = None) -> None:

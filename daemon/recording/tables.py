@@ -72,7 +72,7 @@ def write_axis_mcap(path: Path, axis: str, units: Mapping[str, str], data: Mappi
         if has_err and msg["desired_position_m"] is not None and msg["position_m"] is not None:
             msg["error_m"] = msg["desired_position_m"] - msg["position_m"]
         t_ns = round((tt + shift_s) * 1e9) if math.isfinite(tt) else 0
-        sink._add(ch, t_ns, json.dumps(msg, separators=(",", ":")).encode())
+        sink.add_message(ch, t_ns, json.dumps(msg, separators=(",", ":")).encode())
     sink.counts[C.axis_topic(axis)] = len(t)
     sink.close({"source": "experiment", "time_base_note": "simulated loop time from 0 (no wall-clock anchor)",
                 **(metadata or {})})

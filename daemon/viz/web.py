@@ -40,7 +40,6 @@ class WebServer:
         self.foxglove_url = foxglove_url
         self.last_frame: dict = {}
         self.clients: set[web.WebSocketResponse] = set()
-        self.commands_run: list[tuple[str, dict]] = []
         self._runner: web.AppRunner | None = None
         self._task: asyncio.Task | None = None
 
@@ -129,7 +128,6 @@ class WebServer:
             if body.get("kind") not in ("pd", "afc"):
                 return web.json_response({"ok": False, "error": "controller kind must be pd or afc"}, status=400)
             args["kind"] = body["kind"]
-        self.commands_run.append((name, args))
         log.info("command from the operator page: %s %s", name, args)
         try:
             reply = await asyncio.get_running_loop().run_in_executor(None, self.client.command, name, args or None)
