@@ -9,7 +9,8 @@ import numpy as np
 from daemon.control.axis import AxisControl
 
 #: Column name -> unit, in CSV order. ``true_*`` columns are the plant's ground truth (NaN when the
-#: backend has none, as on real hardware).
+#: backend has none, as on real hardware). These short names are the code's (the paper's symbols);
+#: the files name them by ``daemon.recording.channels.SHORT_NAMES`` (``x_d`` -> ``x.desired_position_m``).
 COLUMNS: dict[str, str] = {
     "t": "s",
     "x_d": "m", "v_d": "m/s", "a_d": "m/s^2",
