@@ -183,3 +183,12 @@ def test_zenoh_record_writes_the_same_channels_every_tick(net_daemon, tmp_path, 
     assert any(e["kind"] == "fault" for e in d.events)
     counts = {c["topic"]: c["messages"] for c in mcap_summary(out)["channels"]}
     assert counts["/status"] >= 5  # 10 Hz for 1.5 s
+
+
+def test_without_the_mcap_package_record_says_so_before_recording(monkeypatch, tmp_path, capsys):
+    for mod in ("mcap", "mcap.writer", "mcap.reader"):
+        monkeypatch.setitem(sys.modules, mod, None)  # import then raises ImportError
+    assert main(["record", "--seconds", "30", "--out", str(tmp_path / "r.mcap")]) == 2  # at once, not after 30 s
+    err = capsys.readouterr().err
+    assert "needs the 'mcap' package" in err and "pip install 'hydrotrack[viz]'" in err and "Traceback" not in err
+    assert main(["recording-info", str(tmp_path / "r.mcap")]) == 2

@@ -326,6 +326,14 @@ def _loop_line(loop) -> str:
 
 
 def cmd_record(args) -> int:
+    if (args.format or ("csv" if args.out.suffix.lower() == ".csv" else "mcap")) == "mcap":
+        from daemon.recording.mcap_out import require_mcap
+
+        missing = require_mcap("hydrotrack record")  # said before recording, not after N seconds
+        if missing:
+            print(missing, file=sys.stderr)
+            return 2
+
     def body(cfg, client) -> int:
         from daemon.net.telemetry_codec import GapTracker, TelemetryDecodeError, decode_batch
 

@@ -31,6 +31,15 @@ def _mcap():
     return Writer, CompressionType
 
 
+def require_mcap(what: str) -> str | None:
+    """None when the ``mcap`` package is importable, else the message for the user (no traceback)."""
+    try:
+        _mcap()
+    except RuntimeError as exc:
+        return f"{what}: {exc}"
+    return None
+
+
 class McapSink:
     """An MCAP file with the hydrotrack channels registered (axes, events, status, faults)."""
 

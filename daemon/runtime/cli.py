@@ -39,6 +39,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.record is not None and args.record.suffix.lower() not in (".csv", ".mcap"):
         print(f"hydrotrack run: --record {args.record}: the suffix names the format, .mcap or .csv", file=sys.stderr)
         return 2
+    if args.record is not None and args.record.suffix.lower() == ".mcap":
+        from daemon.recording.mcap_out import require_mcap
+
+        missing = require_mcap(f"hydrotrack run --record {args.record}")
+        if missing:
+            print(missing, file=sys.stderr)
+            return 2
     try:
         steps = load_script(args.script) if args.script else []
     except ScriptError as err:
