@@ -137,3 +137,28 @@ def test_frames_carry_decimated_rows_faults_at_once_and_target_outcomes():
     (tgt,) = f["targets"]
     assert tgt["outcome"] == "in position" and tgt["final_error_m"] == pytest.approx(7e-5)
     assert f["latest"]["x"]["state_name"] == "MOVING" and f["time"]["loop_start_utc_ns"] == 1_797_000_000_000_000_000
+
+
+def test_viz_started_before_the_daemon_waits_for_it(tmp_path):
+    """A side process that comes up first (a unit, make demo) keeps trying to reach Zenoh a while."""
+    import threading
+    import urllib.request
+
+    from daemon.net.service import ZenohService
+    from daemon.viz.process import viz_process
+    from tests.net_support import FakeHandle, free_port, make_cfg
+
+    port = free_port()
+    conf = tmp_path / "c.toml"
+    conf.write_text(f'machine = "testline"\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    h = FakeHandle(machine="testline")
+    svc = ZenohService(h, make_cfg(port))
+    timer = threading.Timer(1.5, svc.start)  # the daemon's Zenoh face appears 1.5 s after the viz started
+    timer.start()
+    try:
+        with viz_process(conf, f"tcp/127.0.0.1:{port}", foxglove_port=None, extra=["--wait-s", "15"]) as v:
+            with urllib.request.urlopen(v.page_url + "/api/state", timeout=5) as r:
+                assert json.loads(r.read())["machine"] == "testline"
+    finally:
+        timer.join()
+        svc.close()

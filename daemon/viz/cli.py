@@ -33,6 +33,8 @@ def add_viz_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) 
                    help="command token (first line, >= 16 characters) that enables the page's enable, disable, "
                         "reset and controller buttons; default $HYDROTRACK_VIZ_TOKEN; none: read-only")
     v.add_argument("--seconds", type=float, default=None, help="stop after this long, s (default: until SIGTERM)")
+    v.add_argument("--wait-s", type=float, default=10.0,
+                   help="how long to keep trying to reach the daemon's Zenoh endpoint at start, s (default 10)")
     v.set_defaults(func=cmd_viz)
 
 
@@ -61,11 +63,18 @@ def cmd_viz(args: argparse.Namespace) -> int:
     from daemon.net.client import DaemonClient
     from daemon.net.session import NetError
 
-    try:
-        client = DaemonClient(cfg, args.connect, args.zenoh_config)
-    except NetError as exc:
-        print(f"hydrotrack viz: {exc}", file=sys.stderr)
-        return 3
+    import time
+
+    deadline = time.monotonic() + max(0.0, args.wait_s)
+    while True:  # started beside the daemon (a unit, make demo), it may come up first: keep trying a while
+        try:
+            client = DaemonClient(cfg, args.connect, args.zenoh_config)
+            break
+        except NetError as exc:
+            if time.monotonic() >= deadline:
+                print(f"hydrotrack viz: {exc}", file=sys.stderr)
+                return 3
+            time.sleep(0.5)
     try:
         return asyncio.run(serve(client, host=args.host, http_port=args.http_port,
                                  foxglove_port=None if args.no_foxglove else args.foxglove_port, token=token,
