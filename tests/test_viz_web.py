@@ -35,14 +35,14 @@ class RecordingClient:
         return {"ok": True, "states": {"x": "ENABLED", "y": "ENABLED"}}
 
 
-def batch(first_tick: int, n: int, axis_index: int = 0):
+def batch(first_tick: int, n: int, axis_index: int = 0, stream_id: int = 1):
     nf = len(C.AXIS_FIELDS)
     vals = np.zeros((n, nf))
     vals[:, 0] = 0.15 + np.arange(n) * 1e-5  # desired
     vals[:, 1] = 0.15                         # measured
     vals[:, -1] = 3.0                         # MOVING
     ticks = first_tick + np.arange(n)
-    return decode_batch(encode_batch(axis_index, 2, 1, 0, first_tick, ticks, ticks * 1e-3, vals, 0,
+    return decode_batch(encode_batch(axis_index, 2, stream_id, 0, first_tick, ticks, ticks * 1e-3, vals, 0,
                                      1_797_000_000_000_000_000, 5_000_000_000))
 
 
@@ -162,3 +162,16 @@ def test_viz_started_before_the_daemon_waits_for_it(tmp_path):
     finally:
         timer.join()
         svc.close()
+
+
+def test_a_restarted_daemon_shows_at_once():
+    """The viz's Zenoh client reconnects by itself; the hub must then follow the new stream's time,
+    which starts again from 0, instead of waiting for it to pass the old one's."""
+    hub = Hub(("x", "y"), rate_hz=50.0)
+    for k in range(0, 3000, 5):  # 3 s of the first daemon
+        hub.on_batch("x", batch(1 + k, 5, 0, stream_id=1))
+    hub.frame()
+    for k in range(0, 200, 5):  # 0.2 s of the restarted one
+        hub.on_batch("x", batch(1 + k, 5, 0, stream_id=2))
+    rows = hub.frame()["rows"]["x"]
+    assert 8 <= len(rows) <= 12 and rows[0][0] < 0.05

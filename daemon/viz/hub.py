@@ -30,6 +30,7 @@ class Hub:
         self._lock = threading.Lock()
         self._pending: dict[str, list] = {a: [] for a in self.axes}  # decimated rows since the last frame
         self._next_t: dict[str, float] = {a: -1.0 for a in self.axes}
+        self._stream: dict[str, int] = {}
         self.latest: dict[str, dict] = {}
         self.status: dict = {}
         self.status_rx_mono = 0.0
@@ -47,6 +48,9 @@ class Hub:
         ticks = b.ticks
         with self._lock:
             self.rows_in += b.row_count
+            if self._stream.get(axis) != b.stream_id:  # a new publisher (daemon restarted): its time restarts
+                self._stream[axis] = b.stream_id
+                self._next_t[axis] = -1.0
             nxt = self._next_t[axis]
             pend = self._pending[axis]
             i = int(np.searchsorted(t, nxt))  # only the rows the decimation keeps are touched in Python
@@ -56,7 +60,8 @@ class Hub:
                 i = int(np.searchsorted(t, nxt))
             self._next_t[axis] = nxt
             self.latest[axis] = self._row(int(ticks[-1]), float(t[-1]), rows[-1])
-            if b.loop_start_utc_ns and self.anchor is None:  # status has the full anchor; this until then
+            if b.loop_start_utc_ns and (self.anchor is None or
+                                        self.anchor.get("loop_start_utc_ns") != b.loop_start_utc_ns):  # status has the full anchor; this until then
                 self.anchor = {"loop_start_utc_ns": b.loop_start_utc_ns, "loop_start_mono_ns": b.loop_start_mono_ns}
 
     @staticmethod
