@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt setuptools
-	$(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,plots]'
+	$(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,plots,viz]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -21,10 +21,12 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
-# The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py).
+# The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py),
+# with the live view (hydrotrack viz) beside them: it prints the operator page and Foxglove URLs.
 # The [plots] extra (matplotlib) is in the venv's install above: demo and compare draw their PNGs.
+# DEMO_ARGS="--linger-s 60" keeps it all up a minute after the last fish, to look at.
 demo: $(STAMP)
-	$(BIN)/python -m daemon.demo.run --out demo-out
+	$(BIN)/python -m daemon.demo.run --out demo-out $(DEMO_ARGS)
 
 # The paper's experiment (PD vs acceleration feedback on one quintic move), table and plots.
 compare: $(STAMP)

@@ -269,6 +269,12 @@ def build_parser() -> argparse.ArgumentParser:
                                  "  hydrotrack completion zsh > \"${fpath[1]}/_hydrotrack\"")
     comp.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
     comp.set_defaults(func=cmd_completion)
+
+    from daemon.recording.cli import add_recording_parsers
+    from daemon.viz.cli import add_viz_parsers
+
+    add_recording_parsers(sub)
+    add_viz_parsers(sub, _add_config)
     return p
 
 

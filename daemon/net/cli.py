@@ -92,13 +92,18 @@ def add_net_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) 
     w.add_argument("--refresh-hz", type=float, default=10.0, metavar="HZ", help="redraws per second, Hz (default 10)")
     w.set_defaults(func=cmd_watch)
 
-    r = sub.add_parser("record", help="record every telemetry sample of every axis to a CSV file",
-                       description="Subscribe to the binary telemetry of every axis for a while and write one CSV "
-                                   "row per tick; reports lost batches and missing rows (exit 1 if any).",
-                       epilog="example:\n  hydrotrack record --seconds 10 --out run.csv")
+    r = sub.add_parser("record", help="record every telemetry sample of every axis (and events, status) to "
+                                      "MCAP (default) or CSV",
+                       description="Subscribe to the binary telemetry of every axis for a while and write one row "
+                                   "per tick and axis (MCAP: also the events and the status); reports lost batches "
+                                   "and missing rows (exit 1 if any).",
+                       epilog="examples:\n  hydrotrack record --seconds 10 --out run.mcap\n"
+                              "  hydrotrack record --seconds 10 --out run.csv")
     _add_common(r, add_config, via=False)
     r.add_argument("--seconds", type=float, required=True, metavar="S", help="how long to record, s")
-    r.add_argument("--out", type=Path, required=True, metavar="FILE.csv", help="the CSV to write")
+    r.add_argument("--out", type=Path, required=True, metavar="FILE.mcap|FILE.csv", help="the file to write")
+    r.add_argument("--format", choices=("mcap", "csv"), default=None,
+                   help="file format (default: from the --out suffix, mcap when it is neither)")
     r.set_defaults(func=cmd_record)
 
     for name, text in (("enable", "enable the axes (or --axis A)"), ("disable", "disable the axes (or --axis A)"),
@@ -456,6 +461,14 @@ def _loop_line(loop) -> str:
 
 
 def cmd_record(args) -> int:
+    if (args.format or ("csv" if args.out.suffix.lower() == ".csv" else "mcap")) == "mcap":
+        from daemon.recording.mcap_out import require_mcap
+
+        missing = require_mcap("hydrotrack record")  # said before recording, not after N seconds
+        if missing:
+            print(missing, file=sys.stderr)
+            return 2
+
     def body(cfg, client) -> int:
         from daemon.net.telemetry_codec import GapTracker, TelemetryDecodeError, decode_batch
 
@@ -475,9 +488,21 @@ def cmd_record(args) -> int:
                     batches[axis].append(b)
                     trackers[axis].add(b)
 
+        fmt = args.format or ("csv" if args.out.suffix.lower() == ".csv" else "mcap")
+        events: list[dict] = []
+        statuses: list[dict] = []
+
+        def on_json(into: list):
+            def cb(msg: dict) -> None:
+                with lock:
+                    into.append(msg)
+            return cb
+
         from daemon.progress import TaskProgress
 
-        sub = client.subscribe_telemetry_bin(on_batch)
+        subs = [client.subscribe_telemetry_bin(on_batch)]
+        if fmt == "mcap":
+            subs += [client.subscribe_events(on_json(events)), client.subscribe_json(client.keys.status, on_json(statuses))]
         t0 = time.monotonic()
         with TaskProgress(f"record {args.out}", args.seconds, "s") as bar:
             while (left := args.seconds - (time.monotonic() - t0)) > 0:
@@ -486,9 +511,15 @@ def cmd_record(args) -> int:
                     rows = sum(t.as_dict()["rows"] for t in trackers.values())
                 bar.update(min(args.seconds, time.monotonic() - t0), f"{rows} rows")
             bar.done()
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         with lock:
-            n = write_csv(args.out, list(cfg.axes), batches)
+            if fmt == "mcap":
+                from daemon.recording.mcap_out import write_batches_mcap
+
+                n = write_batches_mcap(args.out, list(cfg.axes), batches, events, statuses)
+            else:
+                n = write_csv(args.out, list(cfg.axes), batches)
         summary = {a: t.as_dict() for a, t in trackers.items()}
         complete = all(t.seq_gaps == 0 and t.missing_rows == 0 for t in trackers.values())
         print(f"recorded {n} ticks to {args.out}; " + "; ".join(

@@ -47,6 +47,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     stacks = f"{set_helper_stack_size()}; {limit_malloc_arenas()}"
     # Read NOTIFY_SOCKET once and remove it, so no child process can speak for us.
     notifier = Notifier(unset_environment=True)
+    if args.record is not None and args.record.suffix.lower() not in (".csv", ".mcap"):
+        print(f"hydrotrack run: --record {args.record}: the suffix names the format, .mcap or .csv", file=sys.stderr)
+        return USAGE
+    if args.record is not None and args.record.suffix.lower() == ".mcap":
+        from daemon.recording.mcap_out import require_mcap
+
+        missing = require_mcap(f"hydrotrack run --record {args.record}")
+        if missing:
+            print(missing, file=sys.stderr)
+            return 2
     try:
         steps = load_script(args.script) if args.script else []
     except ScriptError as err:
@@ -126,7 +136,13 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
             return FAILED
         log.info("control socket", path=str(sock_path))
         if args.record:
-            recorder = CsvRecorder(daemon.telemetry, args.record, daemon.lockstep, log)
+            if args.record.suffix.lower() == ".mcap":
+                from daemon.recording.mcap_out import McapRecorder
+
+                recorder = McapRecorder(daemon.telemetry, args.record, daemon.lockstep, log, status=daemon.status)
+                daemon.add_event_listener(recorder.on_event)
+            else:
+                recorder = CsvRecorder(daemon.telemetry, args.record, daemon.lockstep, log)
             recorder.start()
         if steps:
             runner = ScriptRunner(steps, daemon, log)
@@ -144,6 +160,7 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
                 (log.info if item.granted or not item.requested else log.warning)(
                     "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
         log.info("loop running", lockstep=daemon.lockstep, busy_wait_s=cfg.loop.busy_wait_s)
+        _log_anchor(daemon, log)
         return sup.run(args.duration_s, args.auto_enable or cfg.loop.auto_enable)
     finally:
         if runner is not None:
@@ -156,6 +173,17 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
         if server is not None:
             server.close()
         notifier.close()
+
+
+def _log_anchor(daemon, log, wait_s: float = 0.5) -> None:
+    """The loop's wall-clock anchor once in the journal, so its lines line up with loop time."""
+    import time
+
+    deadline = time.monotonic() + wait_s
+    while daemon.telemetry.anchor is None and time.monotonic() < deadline:
+        time.sleep(0.001)  # the loop thread takes it right before its first tick
+    if daemon.telemetry.anchor is not None:
+        log.info("time anchor", **daemon.telemetry.anchor.as_json())
 
 
 def _socket_of(args: argparse.Namespace) -> Path:
@@ -238,8 +266,9 @@ def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], Non
                    help="stop (controlled) after this much loop time, s (default: run until SIGTERM)")
     r.add_argument("--script", type=Path, default=None, metavar="FILE",
                    help="TOML of timed commands (see daemon/runtime/script.py)")
-    r.add_argument("--record", type=Path, default=None, metavar="FILE.csv",
-                   help="write every tick's telemetry to this CSV")
+    r.add_argument("--record", type=Path, default=None, metavar="FILE.mcap|FILE.csv",
+                   help="write every tick's telemetry to this file, format from the suffix (MCAP also gets "
+                        "the events)")
     r.add_argument("--socket", default=None, metavar="PATH",
                    help="control socket path (default: loop.control_socket, else $RUNTIME_DIRECTORY/control.sock, "
                         "else /tmp/hydrotrack-<machine>.sock)")
