@@ -17,14 +17,14 @@ def add_recording_parsers(sub) -> None:
                        description="Desired against measured position of every axis and the following error, "
                                    "from a recording of `hydrotrack run --record`, `hydrotrack record` or an "
                                    "experiment. Example: hydrotrack plot demo-out/telemetry.mcap --out run.png")
-    p.add_argument("file", type=Path, metavar="FILE.mcap|FILE.csv")
+    p.add_argument("file", type=Path, metavar="FILE.mcap|FILE.csv", help="the recording to draw (MCAP or CSV)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.png", help="output PNG (default: FILE with .png)")
     p.add_argument("--title", default=None, help="figure title (default: the file name)")
     p.set_defaults(func=cmd_plot)
 
     i = sub.add_parser("recording-info", help="channels, schemas and message counts of an MCAP recording "
                                               "(what `mcap info` lists)")
-    i.add_argument("file", type=Path, metavar="FILE.mcap")
+    i.add_argument("file", type=Path, metavar="FILE.mcap", help="the MCAP recording to summarise")
     i.add_argument("--json", action="store_true", help="machine-readable")
     i.set_defaults(func=cmd_info)
 

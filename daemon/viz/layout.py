@@ -17,9 +17,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from daemon.config_locate import data_file
 from daemon.recording import channels as C
 
-DEFAULT_PATH = Path(__file__).resolve().parents[2] / "config" / "foxglove-layout.json"
+#: The shipped layout (config/foxglove-layout.json in a checkout, the packaged copy when installed).
+DEFAULT_PATH = data_file("foxglove-layout.json")
 
 
 def _plot(fl, title: str, series: Sequence[tuple[str, str, str | None]], unit: str):
