@@ -3,11 +3,12 @@
 Imports nothing from ``daemon`` or ``plant_emulator`` (dependency direction daemon -> hal <- plant_emulator).
 """
 
-from hal.backend import HalBackend
+from hal.backend import PLANT_OPTIONS, HalBackend
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalError, HalLinkError, HalOpenError, HalStateError
-from hal.registry import available, backend_class, create, register
+from hal.registry import available, backend_class, create, open_backend, register
 from hal.sample import SensorSample, ValveCommand
+from hal.truth import TruthSample
 
 __all__ = [
     "AxisCalibration",
@@ -17,10 +18,13 @@ __all__ = [
     "HalLinkError",
     "HalOpenError",
     "HalStateError",
+    "PLANT_OPTIONS",
     "SensorSample",
+    "TruthSample",
     "ValveCommand",
     "available",
     "backend_class",
     "create",
+    "open_backend",
     "register",
 ]

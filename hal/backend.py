@@ -3,6 +3,24 @@
 Modelled on python-can's ``BusABC``: a small surface, many implementations, picked by name.
 Lifecycle: ``open()`` once, then per tick ``read()`` and ``write()``, ``safe()`` whenever the daemon
 wants the valves at their safe output, ``close()`` once (it calls ``safe()`` first).
+
+Optional capabilities are declared here with harmless defaults, as ``BusABC`` declares
+``flush_tx_buffer`` or ``state``: a caller asks the backend, it never probes attributes or switches
+on names. Each default says "not supported" in the plainest way:
+
+- ``lockstep`` (False) and ``advance()`` (raises ``HalStateError``): simulated time that moves only
+  through ``write()``; ``advance()`` lets one period pass with the valves as they are.
+- ``truth()`` (empty): the plant's ground truth per axis (``hal.truth.TruthSample``), of the same
+  instant as ``read()``'s samples; only an emulated plant has one.
+- ``faults()`` (every axis ""): the fault channel, per axis the device's own reason, beside the
+  samples (a valve spool stuck, the supply lost: what no sensor field says). Fixed strings only.
+- ``reset_faults()`` (no-op): ask the devices to clear latched faults (CiA 408 fault reset); off
+  the tick, before the daemon's own fault reset.
+- ``status()`` (empty): diagnostics of the backend and its devices (or the emulator: counters such
+  as ``watchdog_trips``), off the tick.
+- ``takes_plant_options`` (False) and ``spawns_for(options)`` (False): how a run on an emulated
+  plant reaches it: as options of an in-process plant, or by starting the emulator process it
+  talks to (``hal.open_backend`` with a ``spawn`` option; ``hal/registry.py``).
 """
 
 from __future__ import annotations
@@ -14,6 +32,10 @@ from typing import Any, ClassVar
 from hal.calibration import AxisCalibration
 from hal.errors import HalOpenError, HalStateError
 from hal.sample import SensorSample, ValveCommand
+from hal.truth import TruthSample
+
+#: What a run on an emulated plant sets (seed, plant config and overrides, initial position).
+PLANT_OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"})
 
 
 class HalBackend(ABC):
@@ -30,6 +52,8 @@ class HalBackend(ABC):
     #: True when time advances only through ``write()`` (simulation in lockstep). A plain
     #: attribute, not a ClassVar: the emulator backend decides per instance (from its options).
     lockstep: bool = False
+    #: The plant runs in this process and ``PLANT_OPTIONS`` are this backend's own options.
+    takes_plant_options: ClassVar[bool] = False
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         if not axes:
@@ -39,6 +63,8 @@ class HalBackend(ABC):
         self.sample_period_s = float(sample_period_s)
         self.is_open = False
         self._closed = False
+        self._no_faults: tuple[str, ...] = ("",) * len(self.axes)
+        self._owned: list = []  # closers of what the opener started for this backend (an emulator process)
 
     # -- lifecycle -------------------------------------------------------------------------------
     @abstractmethod
@@ -64,6 +90,44 @@ class HalBackend(ABC):
     @abstractmethod
     def calibration(self, axis: str) -> AxisCalibration:
         """The raw-to-SI conversion this backend applies to ``axis``."""
+
+    # -- optional capabilities (defaults: not supported) -------------------------------------------
+    @classmethod
+    def spawns_for(cls, options: Mapping[str, Any]) -> bool:
+        """True when, with ``options``, this backend would talk to an emulator that the opener can
+        start for the run (``hal.open_backend(..., {"spawn": plant options})``)."""
+        return False
+
+    def advance(self) -> None:
+        """Lockstep only: one period passes with the valves as they are (safe after ``safe()``)."""
+        raise HalStateError(f"{self.name} backend: no lockstep stepping")
+
+    def truth(self) -> Sequence[TruthSample]:
+        """Ground truth per axis, updated in place with every new sample; empty when there is none.
+        The first call may subscribe (off the tick); later calls return the same objects."""
+        return ()
+
+    def faults(self) -> Sequence[str]:
+        """Per axis, the device's own fault reason ("" when healthy). Called every tick: return a
+        preallocated sequence of fixed strings, never format."""
+        return self._no_faults
+
+    def reset_faults(self) -> None:
+        """Ask the devices to clear their latched faults (off the tick). Default: nothing latched."""
+
+    def status(self) -> Mapping[str, Any]:
+        """Diagnostics off the tick (counters, device states, the emulator's status)."""
+        return {}
+
+    def own(self, closer) -> None:
+        """Have ``close()`` call ``closer()`` last (the opener's emulator process, a truth feed)."""
+        self._owned.append(closer)
+
+    def _release(self) -> None:
+        """For ``close()``: run the owned closers, newest first, once."""
+        owned, self._owned = self._owned, []
+        for closer in reversed(owned):
+            closer()
 
     # -- helpers ---------------------------------------------------------------------------------
     def _should_open(self) -> bool:

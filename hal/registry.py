@@ -16,6 +16,8 @@ from hal.backend import HalBackend
 from hal.errors import HalConfigError
 
 ENTRY_POINT_GROUP = "hydrotrack.hal"
+#: Entry points that start the emulator a backend talks to, for one run (``open_backend``'s ``spawn``).
+SPAWN_GROUP = "hydrotrack.hal.spawn"
 
 _BACKENDS: dict[str, type[HalBackend]] = {}
 
@@ -64,3 +66,44 @@ def backend_class(name: str) -> type[HalBackend]:
 def create(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
     """Construct (not open) the backend called ``name``."""
     return backend_class(name)(axes, options, sample_period_s)
+
+
+def _spawner(name: str):
+    for ep in entry_points(group=SPAWN_GROUP):
+        if ep.name == name:
+            return ep.load()
+    raise HalConfigError(f"HAL backend {name!r} cannot start an emulator for the run (nothing registered in "
+                         f"the {SPAWN_GROUP!r} entry points; is plant_emulator installed?)")
+
+
+def open_backend(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
+    """Construct and open the backend called ``name``: the one way every caller opens one.
+
+    With a ``spawn`` option (a mapping of ``PLANT_OPTIONS``), the emulator the backend talks to is
+    started first, on loopback, by the spawner the emulator package registers for ``name``
+    (``hydrotrack.hal.spawn`` entry points). It returns the options that reach the process
+    (given options win) and a closer; the backend owns it, so ``close()`` stops the process, and a
+    backend that fails to open stops it at once.
+    """
+    opts = dict(options)
+    spawn = opts.pop("spawn", None)
+    stop = None
+    if spawn is not None:
+        if not isinstance(spawn, Mapping):
+            raise HalConfigError(f"HAL backend {name!r}: option spawn must be a mapping of plant options")
+        reach, stop = _spawner(name)(list(axes), dict(spawn), opts, sample_period_s)
+        opts = {**reach, **opts}
+    try:
+        backend = create(name, axes, opts, sample_period_s)
+    except BaseException:
+        if stop is not None:
+            stop()
+        raise
+    if stop is not None:
+        backend.own(stop)
+    try:
+        backend.open()
+    except BaseException:
+        backend.close()
+        raise
+    return backend

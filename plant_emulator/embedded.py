@@ -8,6 +8,9 @@ measurement at the new simulated instant. Options:
 - ``plant_set``: list of ``"section.key=value"`` overrides
 - ``seed``: int, axis i uses ``seed + i`` (default: the params' seed)
 - ``initial_position_m``: float for every axis, or a mapping axis name -> float
+
+Ground truth (``truth()``): the plants' own state, filled after every step once asked for (an
+experiment asks; the service never does, so its tick pays nothing for it).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import hal
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError
 from hal.sample import SensorSample, ValveCommand
+from hal.truth import TruthSample
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantConfigError, load_plant_params
 
@@ -28,6 +32,7 @@ _OPTIONS = frozenset({"plant_config", "plant_set", "seed", "initial_position_m"}
 class EmbeddedBackend(hal.HalBackend):
     name: ClassVar[str] = "embedded"
     lockstep = True
+    takes_plant_options: ClassVar[bool] = True
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
@@ -43,6 +48,7 @@ class EmbeddedBackend(hal.HalBackend):
         self._samples: tuple[SensorSample, ...] = ()
         self._currents: list[float] = [0.0] * len(self.axes)
         self._safe = False
+        self._truth: tuple[TruthSample, ...] = ()
 
     def _initial_position(self, axis: str) -> float | None:
         ip = self.options.get("initial_position_m")
@@ -106,11 +112,13 @@ class EmbeddedBackend(hal.HalBackend):
         self._safe = False
         self._advance()
 
-    def tick(self) -> None:
+    def advance(self) -> None:
         """Advance one period with the held currents (0 A after ``safe()``): lockstep time passing
         without a new command, e.g. while the daemon holds the valves safe."""
         self._require_open()
         self._advance()
+
+    tick = advance  # the name the plant tests know
 
     def _advance(self) -> None:
         dt = self.sample_period_s
@@ -118,6 +126,22 @@ class EmbeddedBackend(hal.HalBackend):
         for k, plant in enumerate(self.plants):
             plant.step(currents[k], dt)
             self._fill(plant, self._samples[k])
+        if self._truth:
+            self._fill_truth()
+
+    def truth(self) -> tuple[TruthSample, ...]:
+        self._require_open()
+        if not self._truth:
+            self._truth = tuple(TruthSample(axis=ax) for ax in self.axes)
+            self._fill_truth()
+        return self._truth
+
+    def _fill_truth(self) -> None:
+        for plant, t, s in zip(self.plants, self._truth, self._samples):
+            t.seq, t.t_s = s.seq, plant.time_s
+            t.position_m, t.velocity_m_per_s = plant.position_m, plant.velocity_m_per_s
+            t.acceleration_m_per_s2, t.friction_N, t.spool = plant.acceleration_m_per_s2, plant.friction_N, plant.spool
+            t.p_head_Pa, t.p_rod_Pa, t.current_A = plant.p_head_Pa, plant.p_rod_Pa, plant.current_A
 
     def safe(self) -> None:
         """Hold 0 A from now on (the valve's safe output); the next ``write()`` resumes commands."""
@@ -130,6 +154,7 @@ class EmbeddedBackend(hal.HalBackend):
             self.safe()
             self.is_open = False
         self._closed = True
+        self._release()
 
     def calibration(self, axis: str) -> AxisCalibration:
         try:

@@ -9,7 +9,7 @@ import pytest
 def started_emulators(monkeypatch):
     """Every emulator process started through ``emulator_process`` during the test (each checked to
     listen on loopback on a real port), so the test can check each is gone afterwards."""
-    from daemon.experiments import emulator_process as EP
+    from plant_emulator import process as EP
 
     procs = []
     real = EP.emulator_process

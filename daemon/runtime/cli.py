@@ -9,7 +9,16 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import hal
+
 from daemon.config import ConfigError, load_config
+
+
+def _plant_in_process(backend: str) -> bool:
+    try:
+        return hal.backend_class(backend).takes_plant_options
+    except hal.HalError:
+        return False  # Daemon.open() reports the unknown name
 
 
 def _print_config_error(exc: ConfigError) -> int:
@@ -44,7 +53,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     source = str(args.config or "built-in default config/hydrotrack.toml")
     log.info("starting", config=source, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
              period_s=cfg.sample_period_s, systemd=notifier.enabled)
-    if not cfg.hal.backend == "embedded":  # a lockstep in-process plant needs no real time
+    if not _plant_in_process(cfg.hal.backend):  # a lockstep in-process plant needs no real time
         from daemon.loop.rt import setup_helper_threads
 
         for item in setup_helper_threads(cfg.loop.helper_priority).items:

@@ -60,6 +60,7 @@ from hal.canopen.sdo import PumpedSdoClient
 from hal.canopen.supervision import DeviceWatch
 from hal.errors import HalConfigError, HalLinkError, HalOpenError
 from hal.sample import SensorSample, ValveCommand
+from hal.truth import TruthFeed, TruthSample
 
 _EMCY = struct.Struct("<HB5s")
 _NO_DATA = b""
@@ -70,6 +71,11 @@ _K_POSITION, _K_PRESSURE, _K_VALVE, _K_EMCY, _K_HEARTBEAT, _K_SDO = range(6)
 
 class CanBackend(hal.HalBackend):
     name: ClassVar[str] = "can"
+
+    @classmethod
+    def spawns_for(cls, options: Mapping[str, Any]) -> bool:
+        """No bus named at all (interface, channel or endpoint): the run is on the emulator's CAN face."""
+        return not {"interface", "channel", "host", "port"} & set(options)
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
@@ -97,6 +103,7 @@ class CanBackend(hal.HalBackend):
         self._enabled = [False] * n
         self._enable_since = [0.0] * n
         self._reset_pending = [False] * n
+        self._truth_feed: TruthFeed | None = None
         #: the 0x6030 speed value of each axis (m/s) when the position TPDO maps it, else NaN.
         self.velocity_m_per_s = [float("nan")] * n
         # Preallocated frames: one RPDO per valve, the SYNC, our heartbeat.
@@ -528,6 +535,8 @@ class CanBackend(hal.HalBackend):
         self._send_sync()
         if self.lockstep:
             self._lockstep_wait()
+            if self._truth_feed is not None:
+                self._truth_feed.sync(self._sync_t_s)
 
     def _lockstep_wait(self) -> None:
         idx = self.sync_index
@@ -588,9 +597,37 @@ class CanBackend(hal.HalBackend):
                 except hal.HalError:
                     break
             self._shutdown_bus()
+        if self._truth_feed is not None:
+            self._truth_feed.close()
+            self._truth_feed = None
         self.is_open = False
         self._running = False
         self._closed = True
+        self._release()
+
+    # -- optional capabilities ----------------------------------------------------------------------
+    def truth(self) -> Sequence[TruthSample]:
+        """Ground truth from the emulator's TRUTH frames when ``truth_port`` names its control port
+        (a machine has none: empty). Lockstep: every ``write()`` waits for the frame of its SYNC."""
+        o = self.cfg.options
+        if o.truth_port is None:
+            return ()
+        self._require_open()
+        if self._truth_feed is None:
+            feed = TruthFeed(o.host or "127.0.0.1", o.truth_port, self.axes, o.lockstep_timeout_ms * 1e-3)
+            feed.open()
+            self._truth_feed = feed
+            if self.lockstep:
+                feed.sync(self._sync_t_s)
+        elif not self.lockstep:
+            self._truth_feed.poll()
+        return self._truth_feed.samples
+
+    def reset_faults(self) -> None:
+        """One CiA 408 fault reset (R edge) of every valve in a fault state, with the next command."""
+        for k in range(len(self.axes)):
+            if cia408.is_fault(self.valve_statusword[k]):
+                self._reset_pending[k] = True
 
     def calibration(self, axis: str) -> AxisCalibration:
         try:

@@ -12,9 +12,12 @@ Options:
   25 um, 20 MPa over 4095 counts), which are ``AxisCalibration``'s defaults; this module never imports
   ``plant_emulator``.
 
-``subscribe_truth()`` asks the emulator for TRUTH frames; the returned per-axis ``TruthSample``
-objects are updated in place by ``read()`` (and while a lockstep ``write()`` waits), so an experiment
-sees the ground truth of the same instant as the sensor sample.
+``truth()`` (also ``subscribe_truth()``) asks the emulator for TRUTH frames; the returned per-axis
+``TruthSample`` objects are updated in place by ``read()`` (and while a lockstep ``write()`` waits),
+so an experiment sees the ground truth of the same instant as the sensor sample. ``faults()`` is the
+frame's status bits that no sample field carries (spool stuck, supply lost); ``status()`` the
+emulator's own status (its counters: ``watchdog_trips``, ...). Without ``host``/``port`` the
+opener can start the emulator process for the run (``spawns_for``; ``hal.open_backend``).
 """
 
 from __future__ import annotations
@@ -25,7 +28,6 @@ import select
 import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import hal
@@ -33,31 +35,22 @@ from hal import wire
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalLinkError, HalOpenError
 from hal.sample import SensorSample, ValveCommand
+from hal.truth import TruthSample, decode_truth
 
 DEFAULT_PORT = 47100
 _OPTIONS = frozenset({"host", "port", "lockstep", "timeout_ms", "calibration"})
 _CAL_FIELDS = frozenset(f.name for f in dataclasses.fields(AxisCalibration))
 
 
-@dataclass(slots=True)
-class TruthSample:
-    """Ground truth of one axis from the emulator (SI), updated in place."""
-
-    axis: str
-    seq: int = -1
-    t_s: float = 0.0
-    position_m: float = 0.0
-    velocity_m_per_s: float = 0.0
-    acceleration_m_per_s2: float = 0.0
-    friction_N: float = 0.0
-    spool: float = 0.0
-    p_head_Pa: float = 0.0
-    p_rod_Pa: float = 0.0
-    current_A: float = 0.0
+_STUCK, _SUPPLY, _STUCK_SUPPLY = "valve spool stuck", "supply pressure lost", "valve spool stuck; supply pressure lost"
 
 
 class EmulatorBackend(hal.HalBackend):
     name: ClassVar[str] = "emulator"
+
+    @classmethod
+    def spawns_for(cls, options: Mapping[str, Any]) -> bool:
+        return "host" not in options and "port" not in options
 
     def __init__(self, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> None:
         super().__init__(axes, options, sample_period_s)
@@ -93,6 +86,7 @@ class EmulatorBackend(hal.HalBackend):
         self.remote_info: dict[str, Any] = {}
         #: Raw ``hal.wire`` ST_* bits of each axis in the newest decoded frame (stuck, supply lost, ...).
         self.status_bits = [0] * n
+        self._faults = [""] * n
 
     def _calibrations(self, spec: Any) -> tuple[AxisCalibration, ...]:
         if spec is None:
@@ -233,21 +227,15 @@ class EmulatorBackend(hal.HalBackend):
             s.p_rod_valid = bool(st & wire.ST_P_ROD_VALID)
             s.valve_failsafe = bool(st & wire.ST_VALVE_FAILSAFE)
             status[k] = st
+            bad = st & (wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST)
+            self._faults[k] = ("" if not bad else _STUCK_SUPPLY if bad == wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST
+                               else _STUCK if bad == wire.ST_VALVE_STUCK else _SUPPLY)
 
     def _decode_truth(self, buf: bytearray, n: int) -> None:
         truth = self._truth
         assert truth is not None
-        if n != wire.truth_size(len(truth)):
+        if decode_truth(buf, n, truth) < 0:
             self.counters["rx_bad"] += 1
-            return
-        _, _, _, _, _, seq, t_ns = wire.TRUTH_HEAD.unpack_from(buf, 0)
-        off = wire.TRUTH_HEAD.size
-        size = wire.TRUTH_AXIS.size
-        for k, t in enumerate(truth):
-            (t.position_m, t.velocity_m_per_s, t.acceleration_m_per_s2, t.friction_N, t.spool,
-             t.p_head_Pa, t.p_rod_Pa, t.current_A) = wire.TRUTH_AXIS.unpack_from(buf, off + size * k)
-            t.seq = seq
-            t.t_s = t_ns * 1e-9
 
     def _wait(self, done: Callable[[], bool], what: str) -> None:
         """Drain until ``done()`` or the time-out; raises ``HalLinkError`` on time-out."""
@@ -346,6 +334,7 @@ class EmulatorBackend(hal.HalBackend):
             self._drop_socket()
         self.is_open = False
         self._closed = True
+        self._release()
 
     def calibration(self, axis: str) -> AxisCalibration:
         try:
@@ -363,9 +352,15 @@ class EmulatorBackend(hal.HalBackend):
             self._drain()
         return self._truth
 
-    @property
-    def truth(self) -> tuple[TruthSample, ...] | None:
-        return self._truth
+    def truth(self) -> tuple[TruthSample, ...]:
+        return self.subscribe_truth()
+
+    def faults(self) -> Sequence[str]:
+        return self._faults
+
+    def status(self) -> dict[str, Any]:
+        """The emulator's status reply (plant, counters such as ``watchdog_trips``)."""
+        return self._control("status")
 
     def control(self, cmd: str, **fields: Any) -> dict[str, Any]:
         """Send a control request (fault injection, status) over this backend's socket (tests)."""

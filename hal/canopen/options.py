@@ -98,6 +98,8 @@ class CanOptions(_Strict):
     port: int | None = Field(None, ge=1, le=65535)
     bus_kwargs: dict[str, Any] = Field(default_factory=dict)
     lockstep: bool = False
+    truth_port: int | None = Field(None, ge=1, le=65535, description="an emulator's UDP control port on host: "
+                                   "ground truth (TRUTH frames) for experiments")
     lockstep_timeout_ms: float = Field(100.0, gt=0, description="lockstep: wait this long for the TPDOs of a SYNC")
     master_node_id: int = Field(127, ge=1, le=P.MAX_NODE_ID, description="our heartbeat is 0x700 + this")
     # Heartbeats only prove a node is alive: the fast checks are the PDOs' (5 ms) and the valve's RPDO
