@@ -13,7 +13,10 @@ on names. Each default says "not supported" in the plainest way:
 - ``truth()`` (empty): the plant's ground truth per axis (``hal.truth.TruthSample``), of the same
   instant as ``read()``'s samples; only an emulated plant has one.
 - ``faults()`` (every axis ""): the fault channel, per axis the device's own reason, beside the
-  samples (a valve spool stuck, the supply lost: what no sensor field says). Fixed strings only.
+  samples; the loop latches it as ``hal_device``. Fixed strings only.
+- ``plant_faults()`` (every axis ""): what an emulated plant knows is wrong that no device reports
+  (an injected stuck spool, a lost supply): the emulator's status, for an experiment's pre-flight;
+  the service never reads it (it must find those from the sensors, as on the machine).
 - ``reset_faults()`` (no-op): ask the devices to clear latched faults (CiA 408 fault reset); off
   the tick, before the daemon's own fault reset.
 - ``status()`` (empty): diagnostics of the backend and its devices (or the emulator: counters such
@@ -110,6 +113,10 @@ class HalBackend(ABC):
     def faults(self) -> Sequence[str]:
         """Per axis, the device's own fault reason ("" when healthy). Called every tick: return a
         preallocated sequence of fixed strings, never format."""
+        return self._no_faults
+
+    def plant_faults(self) -> Sequence[str]:
+        """Per axis, the emulated plant's own known condition ("" when none, always on a machine)."""
         return self._no_faults
 
     def reset_faults(self) -> None:

@@ -13,7 +13,7 @@ from importlib.metadata import entry_points
 from typing import Any
 
 from hal.backend import HalBackend
-from hal.errors import HalConfigError
+from hal.errors import HalConfigError, HalOpenError
 
 ENTRY_POINT_GROUP = "hydrotrack.hal"
 #: Entry points that start the emulator a backend talks to, for one run (``open_backend``'s ``spawn``).
@@ -91,7 +91,11 @@ def open_backend(name: str, axes: Sequence[str], options: Mapping[str, Any], sam
     if spawn is not None:
         if not isinstance(spawn, Mapping):
             raise HalConfigError(f"HAL backend {name!r}: option spawn must be a mapping of plant options")
-        reach, stop = _spawner(name)(list(axes), dict(spawn), opts, sample_period_s)
+        spawner = _spawner(name)
+        try:
+            reach, stop = spawner(list(axes), dict(spawn), opts, sample_period_s)
+        except (OSError, RuntimeError, ValueError) as err:  # the process did not start, or bad plant options
+            raise HalOpenError(f"HAL backend {name!r}: the emulator for the run did not start: {err}") from err
         opts = {**reach, **opts}
     try:
         backend = create(name, axes, opts, sample_period_s)

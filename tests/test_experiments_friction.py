@@ -267,6 +267,7 @@ class _FaultyEmbedded(EmbeddedBackend):
     def write(self, commands):
         super().write(commands)
         self.writes += 1
+        self.enabled = [c.enable for c in commands]
         self._mark()
 
     def _mark(self):
@@ -285,13 +286,14 @@ hal.register(_FaultyEmbedded.name, _FaultyEmbedded)
 
 def test_refuses_a_faulted_axis_and_aborts_on_a_fault_during_the_run(cfg):
     faulted = cfg.model_copy(update={"hal": Hal(backend=_FaultyEmbedded.name, options={})})
-    with pytest.raises(ExperimentRefused, match="faulted .*device fault: valve amplifier"):
+    with pytest.raises(ExperimentRefused, match="faulted .*device fault reported by the HAL: valve amplifier"):
         QS.run(faulted, _with(faulted, "quasistatic", period_s=20.0), _FaultyEmbedded.name, quiet=True)
     later = cfg.model_copy(update={"hal": Hal(backend=_FaultyEmbedded.name, options={"fault_after_writes": 500})})
     with pytest.raises(ExperimentAborted, match="faulted during the experiment.*valves set safe"):
         OF.run(later, _with(later, "observer", cycles=2), _FaultyEmbedded.name, quiet=True)
     b = _FaultyEmbedded.last
-    assert b.writes == 500 and b.safe_calls_open >= 1  # safe output at once, before the close
+    # safe output at once, before the close: the tick that reads the fault writes every valve disabled
+    assert b.writes == 501 and b.enabled == [False, False] and b.safe_calls_open >= 1
 
 
 # -- CLI and tune --from -----------------------------------------------------------------------------
@@ -364,7 +366,7 @@ def test_session_aborts_with_the_valves_safe_when_the_axis_runs_past_a_soft_limi
     margin = cfg.axes["x"].safety.soft_limit_margin_m
     with lockstep_session(cfg, "embedded", "x", start_m=0.28) as ses:
         ses.preflight()
-        with pytest.raises(ExperimentAborted, match="beyond its soft limits"):
+        with pytest.raises(ExperimentAborted, match="outside the soft limits by more than the margin"):
             for _ in range(2000):
                 ses.tick(open_loop_current_A=0.020)
         x = ses.sample().position_m

@@ -18,7 +18,8 @@ from daemon.control.trajectory import MoveLimits, Trajectory, plan_move, plan_st
 
 class AxisControl:
     __slots__ = ("name", "cfg", "head_area_m2", "rod_area_m2", "limits", "observer", "trajectory",
-                 "controller", "gains", "t_s", "position_m", "error_m", "current_A", "force_N", "started")
+                 "controller", "gains", "t_s", "position_m", "error_m", "current_A", "force_N", "started",
+                 "open_loop")
 
     def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
                  kind: ControllerKind | None = None) -> None:
@@ -39,6 +40,9 @@ class AxisControl:
         self.current_A = 0.0
         self.force_N = 0.0
         self.started = False
+        #: A preset current reference (``current_at(t_s)``) that replaces the controller (the quasi-static
+        #: test's open loop), or None. Set and cleared by the loop's OPEN_LOOP command.
+        self.open_loop = None
 
     # -- commands (off the per-tick path, or once per accepted target) ------------------------------
     @property
@@ -117,6 +121,15 @@ class AxisControl:
         self.force_N = f_a = sample.p_head_Pa * self.head_area_m2 - sample.p_rod_Pa * self.rod_area_m2
         obs = self.observer
         obs.update(x, f_a, sample.t_s, sample.seq)
+        src = self.open_loop
+        if src is not None:
+            # Open loop: no reference to follow (so no following error); the current is limited like
+            # the controller's output.
+            i = src.current_at(t_s)
+            lim = self.controller.gains.current_limit_A
+            self.error_m = 0.0
+            self.current_A = lim if i > lim else -lim if i < -lim else i
+            return self.current_A
         traj = self.trajectory
         traj.evaluate(t_s)
         self.error_m = traj.position_m - x

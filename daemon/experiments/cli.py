@@ -19,14 +19,21 @@ from daemon.config import DaemonConfig, load_config
 DEFAULT_OUT = Path("commissioning-out")
 #: Exit status of an experiment that refused to start or stopped on a fault (the message says why).
 EXIT_REFUSED = 3
+REALTIME_HELP = ("run in real time: the emulator started for the run is in real time and the daemon's loop "
+                 "ticks on its own thread at the sample rate (default: lockstep, where one is possible)")
 
 
 def cmd_experiment_compare(args: argparse.Namespace) -> int:
     from daemon.experiments.compare import compare, format_table, summary, write_outputs
+    from daemon.experiments.session import ExperimentAborted, ExperimentRefused
 
     cfg = load_config(args.config)
     hal_name = args.hal or cfg.hal.backend
-    runs = compare(cfg, hal_name, args.plant_set)
+    try:
+        runs = compare(cfg, hal_name, args.plant_set, realtime=args.realtime)
+    except (ExperimentRefused, ExperimentAborted) as exc:
+        print(f"hydrotrack experiment compare: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
     s = summary(runs)
     if args.json:
         print(json.dumps(s, indent=2))
@@ -106,17 +113,18 @@ def experiment_settings(cfg: DaemonConfig, name: str, axis: str | None, sets: li
 
 
 def run_experiment(cfg: DaemonConfig, name: str, settings: BaseModel, hal_name: str, plant_set: list[str],
-                   out: Path | None, quiet: bool = False) -> tuple[dict[str, object], str, list[Path]]:
+                   out: Path | None, quiet: bool = False,
+                   realtime: bool = False) -> tuple[dict[str, object], str, list[Path]]:
     """Run, analyse and (with ``out``) write one experiment: (summary, printable table, files)."""
     import importlib
 
     mod = importlib.import_module(SPECS[name].module)
     if name == "near-limit":
-        runs, _plan, info = mod.run(cfg, settings, hal_name, plant_set, quiet=quiet)
+        runs, _plan, info = mod.run(cfg, settings, hal_name, plant_set, quiet=quiet, realtime=realtime)
         summary = mod.summary(cfg, settings, hal_name, runs, info)
         paths = mod.write_outputs(cfg, settings, runs, summary, out) if out is not None else []
         return summary, mod.format_summary(summary), paths
-    r = mod.run(cfg, settings, hal_name, plant_set, quiet=quiet)
+    r = mod.run(cfg, settings, hal_name, plant_set, quiet=quiet, realtime=realtime)
     summary = mod.analyse(r)
     paths = mod.write_outputs(r, summary, out) if out is not None else []
     return summary, mod.format_summary(summary), paths
@@ -124,7 +132,6 @@ def run_experiment(cfg: DaemonConfig, name: str, settings: BaseModel, hal_name: 
 
 def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
     from daemon.experiments.commissioning import dumps
-    from daemon.experiments.emulator_process import EmulatorProcessError
     from daemon.experiments.session import ExperimentAborted, ExperimentRefused
     from hal import HalError
 
@@ -138,14 +145,15 @@ def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
     hal_name = args.hal or cfg.hal.backend
     out = None if args.no_out else args.out
     try:
-        summary, table, paths = run_experiment(cfg, name, settings, hal_name, args.plant_set, out, quiet=args.quiet)
+        summary, table, paths = run_experiment(cfg, name, settings, hal_name, args.plant_set, out, quiet=args.quiet,
+                                               realtime=args.realtime)
     except ExperimentRefused as exc:
         print(f"hydrotrack experiment {name}: refused: {exc}", file=sys.stderr)
         return EXIT_REFUSED
     except ExperimentAborted as exc:
         print(f"hydrotrack experiment {name}: aborted: {exc}", file=sys.stderr)
         return EXIT_REFUSED
-    except (HalError, EmulatorProcessError) as exc:
+    except HalError as exc:  # the HAL, or the emulator process started for the run
         print(f"hydrotrack experiment {name}: HAL {hal_name}: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -166,6 +174,7 @@ def add_experiment_parsers(sub, add_config: Callable[[argparse.ArgumentParser], 
     add_plant(ec)
     ec.add_argument("--out", type=Path, default=None, help="write CSVs and PNG plots here")
     ec.add_argument("--json", action="store_true")
+    ec.add_argument("--realtime", action="store_true", help=REALTIME_HELP)
     ec.set_defaults(func=cmd_experiment_compare)
     for name, spec in SPECS.items():
         p = esub.add_parser(name, help=spec.help,
@@ -181,4 +190,5 @@ def add_experiment_parsers(sub, add_config: Callable[[argparse.ArgumentParser], 
         p.add_argument("--no-out", action="store_true", help="write nothing; print only")
         p.add_argument("--json", action="store_true", help="print the summary as JSON (SI units) on stdout")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.add_argument("--realtime", action="store_true", help=REALTIME_HELP)
         p.set_defaults(func=cmd_experiment_commissioning)

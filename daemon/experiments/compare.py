@@ -1,8 +1,10 @@
 """The paper's experiment (section VII): the same quintic move with the PD and the acceleration-
 feedback controller, compared with eq. 33.
 
-Velocity error: on a backend with ground truth (the emulator) against the plant's true velocity;
-otherwise against an off-line, delay-free differentiator of the measured position, as the paper did.
+Velocity error: on a backend with ground truth (an emulated plant, in lockstep) against the plant's
+true velocity; otherwise against an off-line, delay-free differentiator of the measured position, as
+the paper did. Both moves run through the daemon's control loop (``runner.run_move``), with its full
+supervision: a fault aborts the run (``ExperimentAborted``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.metrics import TrackingMetrics, tracking_metrics
 from daemon.experiments.offline import zero_phase_derivative
 from daemon.experiments.record import Recording
-from daemon.experiments.runner import MovePlan, hal_options, open_backend, run_move
+from daemon.experiments.runner import MovePlan, run_move
+from daemon.experiments.session import experiment_session
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,70 +46,21 @@ def metrics_of(rec: Recording, cfg: DaemonConfig, plan: MovePlan) -> TrackingMet
 
 
 def run_one(cfg: DaemonConfig, kind: ControllerKind, hal_name: str, plant_set: Sequence[str] = (),
-            gains: ControlGains | None = None, plan: MovePlan | None = None) -> ControllerRun:
+            gains: ControlGains | None = None, plan: MovePlan | None = None, realtime: bool = False) -> ControllerRun:
+    """One controller on the move, from a freshly opened backend (its emulator started for the run if
+    it needs one), through the daemon's control loop."""
     e = cfg.experiments.compare
     plan = plan or MovePlan.from_experiment(e)
-    if hal_name == "can":  # the can backend <-> the emulator's CAN face, in lockstep (can_process.py)
-        from daemon.experiments.can_process import run_can_move
-
-        rec = run_can_move(cfg, kind, plant_set, gains, plan)
-    elif hal_name == "emulator":
-        rec = _run_emulator(cfg, kind, plant_set, gains, plan)
-    else:
-        backend = open_backend(cfg, hal_name, hal_options(cfg, hal_name, plant_set, e.seed, plan.start_m))
-        try:
-            rec = run_move(cfg, e.axis, kind, plan, backend, gains)
-        finally:
-            backend.close()
+    with experiment_session(cfg, hal_name, e.axis, plant_set=plant_set, seed=e.seed, start_m=plan.start_m,
+                            keep_configured_start=False, kind=kind, realtime=realtime) as ses:
+        rec = run_move(ses, plan, gains)
     return ControllerRun(kind, rec, metrics_of(rec, cfg, plan))
 
 
-def _run_emulator(cfg: DaemonConfig, kind: ControllerKind, plant_set: Sequence[str],
-                  gains: ControlGains | None, plan: MovePlan) -> Recording:
-    """The move through the emulator process, in lockstep, with ground truth over TRUTH frames.
-
-    With ``host``/``port`` in the config's emulator options, that (already running) emulator is
-    used: its plant's seed and initial position are its own, and the approach-and-settle phase of
-    ``run_move`` brings the axis to the start. Otherwise an emulator process is started on
-    loopback with the plant the ``embedded`` backend would build from the same options (seed,
-    plant config and overrides, initial position), and always stopped afterwards.
-    """
-    from daemon.experiments.emulator_process import PLANT_OPTIONS, emulator_process
-
-    e = cfg.experiments.compare
-    opts = {k: v for k, v in hal_options(cfg, "emulator", plant_set, e.seed, plan.start_m).items()
-            if k not in PLANT_OPTIONS}
-    opts.setdefault("lockstep", True)
-    opts.setdefault("timeout_ms", 2000.0)  # lockstep reply time-out: generous on a loaded machine
-    if "host" in opts or "port" in opts:
-        return _run_on(cfg, kind, plan, opts, gains)
-    plant = hal_options(cfg, "embedded", plant_set, e.seed, plan.start_m)
-    with emulator_process(list(cfg.axes), seed=plant.get("seed"), plant_set=plant.get("plant_set", ()),
-                          plant_config=plant.get("plant_config"),
-                          initial_position_m=plant.get("initial_position_m"),
-                          lockstep=bool(opts["lockstep"])) as proc:
-        opts.update(host=proc.host, port=proc.port)
-        return _run_on(cfg, kind, plan, opts, gains)
-
-
-def _run_on(cfg: DaemonConfig, kind: ControllerKind, plan: MovePlan, opts: dict,
-            gains: ControlGains | None) -> Recording:
-    backend = open_backend(cfg, "emulator", opts)
-    try:
-        rec = run_move(cfg, cfg.experiments.compare.axis, kind, plan, backend, gains)
-        status = backend.control("status")  # type: ignore[attr-defined]
-    finally:
-        backend.close()
-    trips = status.get("counters", {}).get("watchdog_trips", 0)
-    if trips:
-        raise RuntimeError(f"emulator valve watchdog tripped {trips} time(s) during the move "
-                           "(client stalled in wall time): the recording is not the commanded one")
-    return rec
-
-
-def compare(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str] = ()) -> dict[ControllerKind, ControllerRun]:
+def compare(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str] = (),
+            realtime: bool = False) -> dict[ControllerKind, ControllerRun]:
     """Both controllers on the same move, each from a freshly opened backend with the same seed."""
-    return {k: run_one(cfg, k, hal_name, plant_set) for k in (ControllerKind.PD, ControllerKind.AFC)}
+    return {k: run_one(cfg, k, hal_name, plant_set, realtime=realtime) for k in (ControllerKind.PD, ControllerKind.AFC)}
 
 
 def summary(runs: dict[ControllerKind, ControllerRun]) -> dict[str, object]:

@@ -38,9 +38,9 @@ from daemon.experiments.sine_run import run as run_sinusoid
 
 
 def run(cfg: DaemonConfig, s: ConvergenceExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False) -> SinusoidRun:
+        quiet: bool = False, realtime: bool = False) -> SinusoidRun:
     return run_sinusoid(cfg, s, hal_name, plant_set, label="convergence", reset_at_s=s.reset_at_s,
-                        reset_value_N=s.reset_value_N, quiet=quiet)
+                        reset_value_N=s.reset_value_N, quiet=quiet, realtime=realtime)
 
 
 def eq12_decay(speeds_m_per_s: np.ndarray, dt_s: float, friction_gain: float, exponent: float,

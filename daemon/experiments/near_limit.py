@@ -6,7 +6,8 @@ speed." Here: a rest-to-rest quintic from ``approach_m`` above the lower soft li
 below the upper one, with the transition time the axis's velocity and acceleration limits require
 (a quintic over D in T peaks at 1.875 D/T, so T >= 1.875 D / v_max), and never shorter than the
 compare move's. Both controllers run it from a freshly opened backend with the same seed, through
-``runner.run_move`` (the compare experiment's lockstep loop), and are compared with eq. 33.
+``runner.run_move`` (the daemon's control loop, as for the compare experiment), and are compared
+with eq. 33.
 
 Near the ends one chamber's oil column is short and stiff and the other long, so the hydraulic
 natural frequency and the valve's pressure drops differ most from mid-stroke: the "increased
@@ -25,7 +26,7 @@ from daemon.control.controllers import ControllerKind
 from daemon.control.trajectory import rest_to_rest_duration_s
 from daemon.experiments.compare import ControllerRun, metrics_of, write_recordings
 from daemon.experiments.runner import MovePlan, run_move
-from daemon.experiments.session import ExperimentRefused, Progress, lockstep_session, require_inside
+from daemon.experiments.session import ExperimentRefused, Progress, experiment_session, require_inside
 
 
 def plan(cfg: DaemonConfig, s: NearLimitExperiment) -> tuple[MovePlan, dict[str, float]]:
@@ -62,7 +63,7 @@ def _cfg_for(cfg: DaemonConfig, s: NearLimitExperiment) -> DaemonConfig:
 
 
 def run(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False) -> tuple[dict[ControllerKind, ControllerRun], MovePlan, dict[str, float]]:
+        quiet: bool = False, realtime: bool = False) -> tuple[dict[ControllerKind, ControllerRun], MovePlan, dict[str, float]]:
     mplan, info = plan(cfg, s)
     ncfg = _cfg_for(cfg, s)
     runs: dict[ControllerKind, ControllerRun] = {}
@@ -70,10 +71,9 @@ def run(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, plant_set: Seq
         progress = Progress(f"near-limit {s.axis} {kind.value.upper()}", mplan.total_s, quiet)
         progress(0.0, f"{info['start_m'] * 1e3:.2f} -> {info['target_m'] * 1e3:.2f} mm in {mplan.duration_s:.3f} s",
                  force=True)
-        with lockstep_session(ncfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed,
-                              start_m=mplan.start_m) as ses:
-            ses.preflight()
-            rec = run_move(ncfg, s.axis, kind, mplan, ses.backend)
+        with experiment_session(ncfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed,
+                                start_m=mplan.start_m, kind=kind, realtime=realtime) as ses:
+            rec = run_move(ses, mplan)
         runs[kind] = ControllerRun(kind, rec, metrics_of(rec, ncfg, mplan))
         m = runs[kind].metrics
         progress.done(f"eq. 33 RMS {m.rms_position_m * 1e3:.4f} mm, lag {m.lag_s * 1e3:.0f} ms")

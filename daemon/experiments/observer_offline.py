@@ -33,8 +33,8 @@ from daemon.experiments.sine_run import run as run_sinusoid
 
 
 def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False) -> SinusoidRun:
-    return run_sinusoid(cfg, s, hal_name, plant_set, label="observer-offline", quiet=quiet)
+        quiet: bool = False, realtime: bool = False) -> SinusoidRun:
+    return run_sinusoid(cfg, s, hal_name, plant_set, label="observer-offline", quiet=quiet, realtime=realtime)
 
 
 def offline_estimates(r: SinusoidRun) -> dict[str, np.ndarray]:

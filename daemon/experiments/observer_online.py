@@ -23,8 +23,8 @@ from daemon.experiments.sine_run import run as run_sinusoid
 
 
 def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False) -> SinusoidRun:
-    return run_sinusoid(cfg, s, hal_name, plant_set, label="observer-online", quiet=quiet)
+        quiet: bool = False, realtime: bool = False) -> SinusoidRun:
+    return run_sinusoid(cfg, s, hal_name, plant_set, label="observer-online", quiet=quiet, realtime=realtime)
 
 
 def lag_s(signal: np.ndarray, reference: np.ndarray, dt_s: float, max_lag_s: float = 0.02) -> float:

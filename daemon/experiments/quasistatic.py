@@ -22,6 +22,8 @@ Per direction (each half-cycle of the current) the analysis finds:
 On a backend with ground truth the same figures are computed from the true position, velocity and
 friction (through the same filters) and reported beside the measured ones.
 
+The current comes from the daemon's control loop in its open-loop mode (``AxisControl.open_loop``),
+so the sensors, the soft limits and every other axis stay under the loop's supervision.
 A guard stops the open-loop run (the axis's controller then holds where it is) if the axis strays
 more than ``max_excursion_m`` from the start or comes within ``guard_margin_m`` of a soft limit.
 """
@@ -38,7 +40,8 @@ import numpy as np
 from daemon.config import DaemonConfig, QuasistaticExperiment
 from daemon.experiments.friction_id import hysteresis_width_N, rms
 from daemon.experiments.offline import lowpass_derivative, lowpass_zero_phase
-from daemon.experiments.session import ExperimentRefused, Progress, lockstep_session, require_inside
+from daemon.experiments.session import ExperimentRefused, Progress, SineCurrent, experiment_session, require_inside
+from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
 
 COLUMNS = {
@@ -74,8 +77,13 @@ def check_request(cfg: DaemonConfig, s: QuasistaticExperiment) -> None:
                    f"+- max_excursion_m {s.max_excursion_m * 1e3:.1f} mm)")
 
 
+#: Why the quasi-static test needs lockstep (for now): its guard reads the sample before each tick.
+LOCKSTEP_ONLY = ("the quasi-static test's guard reads each sample before the tick that acts on it, "
+                 "which only a lockstep loop allows")
+
+
 def run(cfg: DaemonConfig, s: QuasistaticExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False) -> QuasistaticRun:
+        quiet: bool = False, realtime: bool = False) -> QuasistaticRun:
     check_request(cfg, s)
     axis = cfg.axes[s.axis]
     dt = cfg.sample_period_s
@@ -84,37 +92,39 @@ def run(cfg: DaemonConfig, s: QuasistaticExperiment, hal_name: str, plant_set: S
     lo = max(s.start_m - s.max_excursion_m, lim.soft_min_m + s.guard_margin_m)
     hi = min(s.start_m + s.max_excursion_m, lim.soft_max_m - s.guard_margin_m)
     a_h, a_r = axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2
-    amp_A, w = s.amplitude_mA * 1e-3, 2.0 * math.pi / s.period_s
+    amp_A = s.amplitude_mA * 1e-3
     progress = Progress(f"quasistatic {s.axis}", n * dt, quiet)
     sig = Signals(COLUMNS, n)
     guard = None
-    with lockstep_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=s.start_m) as ses:
+    with experiment_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=s.start_m,
+                            realtime=realtime, lockstep_only=LOCKSTEP_ONLY) as ses:
         ses.preflight()
         ses.approach(s.start_m, s.settle_s, progress)
         truth = ses.truth
+        ax, slot = ses.control, ses.slot
         d = sig.data
-        t0 = ses.sample().t_s
+        t0 = ses.next_t()
+        # The loop's open-loop mode: the axis's current is this preset reference's, the loop still
+        # supervises the sensors and the soft limits.
+        ses.post(Command(CommandKind.OPEN_LOOP, ses.index, SineCurrent(t0, amp_A, s.period_s)))
         for _ in range(n):
-            smp = ses.sample()
-            t = smp.t_s - t0
-            i_A = amp_A * math.sin(w * t)
-            k = sig.row()
-            d["t"][k], d["current"][k], d["x"][k] = t, i_A, smp.position_m
-            d["p_head"][k], d["p_rod"][k] = smp.p_head_Pa, smp.p_rod_Pa
-            d["f_applied"][k] = smp.p_head_Pa * a_h - smp.p_rod_Pa * a_r  # eq. 1
-            if truth is not None:
-                d["true_x"][k], d["true_v"][k], d["true_a"][k], d["true_friction"][k], d["true_spool"][k] = truth()
-            if not lo <= smp.position_m <= hi:
-                guard = (f"guard: the axis reached {smp.position_m * 1e3:.2f} mm at t = {t:.2f} s, outside the "
+            x = ses.sample().position_m  # what the tick will read
+            if not lo <= x <= hi:
+                guard = (f"guard: the axis reached {x * 1e3:.2f} mm at t = {ses.next_t() - t0:.2f} s, outside the "
                          f"allowed {lo * 1e3:.2f} .. {hi * 1e3:.2f} mm; open-loop test stopped, axis held")
                 break
-            ses.tick(open_loop_current_A=i_A)
-            progress(t, f"i {i_A * 1e3:+6.3f} mA  x {smp.position_m * 1e3:7.2f} mm")
+            k = sig.row()
+            if truth is not None:
+                d["true_x"][k], d["true_v"][k], d["true_a"][k], d["true_friction"][k], d["true_spool"][k] = truth()
+            ses.step()
+            t = ax.t_s - t0
+            d["t"][k], d["current"][k], d["x"][k] = t, ax.current_A, ax.position_m
+            d["p_head"][k], d["p_rod"][k] = slot.p_head_Pa, slot.p_rod_Pa
+            d["f_applied"][k] = ax.force_N  # eq. 1
+            progress(t, f"i {ax.current_A * 1e3:+6.3f} mA  x {ax.position_m * 1e3:7.2f} mm")
         if guard is not None:
             ses.hold_here()
-            hold_end = ses.sample().t_s + 0.5
-            while ses.sample().t_s < hold_end:
-                ses.tick()
+            ses.until(ses.next_t() + 0.5)
         has_truth = truth is not None
     progress.done(guard or f"{sig.n} samples")
     return QuasistaticRun(s, s.axis, hal_name, axis.mechanics.mass_kg, dt, sig, guard, has_truth)

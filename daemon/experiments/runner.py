@@ -1,23 +1,27 @@
-"""Run one quintic move on one axis through a lockstep HAL backend and record it.
+"""One quintic move on one axis through the daemon's control loop, recorded.
 
-This is the experiments' own lockstep loop: read, step, write, once per sample period, with the
-trajectory evaluated on the backend's (simulated) clock. Other configured axes are held where they
-are, so a multi-axis backend is exercised the way the daemon will drive it.
+The loop (``daemon/runtime/loop.py``) does the ticking, the supervision and the control; this module
+only says what to do and when: bring the axis to the start and let it settle, hold, hand the loop a
+planned move of the given duration, hold, and record every tick. Every other configured axis is
+enabled and held by its own controller, so a multi-axis backend is exercised the way the daemon
+drives it. In lockstep the recording is read from the axis's controller after each tick (every
+column); in real time from the telemetry ring (the columns the row carries; the rest NaN).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import hal
-from hal import HalBackend, ValveCommand
+import numpy as np
 
 from daemon.config import CompareExperiment, DaemonConfig
-from daemon.control.axis import AxisControl
-from daemon.control.controllers import ControlGains, ControllerKind
+from daemon.control.controllers import ControlGains
 from daemon.experiments.record import Recording
+from daemon.experiments.session import ExperimentAborted, Session
+from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,6 +43,7 @@ class MovePlan:
 
 def hal_options(cfg: DaemonConfig, backend: str, plant_set: Sequence[str], seed: int,
                 start_m: float | None) -> dict[str, Any]:
+    """The configured options of ``backend`` with the plant's seed, overrides and start (an in-process plant)."""
     opts: dict[str, Any] = dict(cfg.hal.options) if backend == cfg.hal.backend else {}
     if plant_set:
         opts["plant_set"] = list(opts.get("plant_set", [])) + list(plant_set)
@@ -48,78 +53,76 @@ def hal_options(cfg: DaemonConfig, backend: str, plant_set: Sequence[str], seed:
     return opts
 
 
-def open_backend(cfg: DaemonConfig, backend: str, options: Mapping[str, Any]) -> HalBackend:
-    b = hal.create(backend, list(cfg.axes), options, cfg.sample_period_s)
-    b.open()
-    return b
-
-
-def truth_of(backend: HalBackend, index: int):
-    """A callable returning the plant's ground truth (x, v, a, friction, spool), or None.
-
-    The embedded backend exposes its plants (``.plants``); the emulator backend has none, but its
-    ``subscribe_truth()`` returns per-axis ``TruthSample`` objects that ``read()`` (and a lockstep
-    ``write()``) update in place with the TRUTH frame of the same instant as the SENSOR frame.
-    """
-    plants = getattr(backend, "plants", None)
-    if plants is None:
-        subscribe = getattr(backend, "subscribe_truth", None)
-        if subscribe is None:
-            return None
-        plants = subscribe()
-        if not plants:
-            return None
-    p = plants[index]
-    return lambda: (p.position_m, p.velocity_m_per_s, p.acceleration_m_per_s2, p.friction_N, p.spool)
-
-
-def run_move(cfg: DaemonConfig, axis_name: str, kind: ControllerKind, plan: MovePlan, backend: HalBackend,
-             gains: ControlGains | None = None, settle_s: float = 0.3) -> Recording:
-    """Hold at the start, move, hold; every axis other than ``axis_name`` holds its position.
+def run_move(ses: Session, plan: MovePlan, gains: ControlGains | None = None, settle_s: float = 0.3) -> Recording:
+    """Hold at the start, move, hold; every other axis holds its position.
 
     Before recording, the axis is brought to ``plan.start_m`` (if the backend does not start it
     there) and left ``settle_s`` to come to rest, so both controllers start from the same state.
     """
-    if not backend.lockstep:
-        raise hal.HalConfigError(f"experiments need a lockstep backend; {backend.name!r} is not")
-    dt = cfg.sample_period_s
-    axes = [AxisControl(name, cfg.axes[name], dt, kind) for name in cfg.axes]
-    idx = list(cfg.axes).index(axis_name)
-    ax = axes[idx]
+    ses.preflight()
     if gains is not None:
-        ax.set_gains(gains)
-    commands = [ValveCommand(name) for name in cfg.axes]
-    samples = backend.read()
-    for a, s in zip(axes, samples):
-        a.start(s, s.t_s)
-
-    def tick() -> None:
-        ss = backend.read()
-        for a, s, c in zip(axes, ss, commands):
-            c.current_A = a.step(s, s.t_s)
-            c.seq += 1
-        backend.write(commands)
-
-    # Approach and settle (not recorded).
-    t0 = samples[idx].t_s
-    if abs(samples[idx].position_m - plan.start_m) > 1e-4:
-        seg = ax.move_to(plan.start_m, t0)
-        t0 = seg.t_end_s
-    while backend.read()[idx].t_s < t0 + settle_s:
-        tick()
+        ses.set_gains(gains)
+    ses.approach(plan.start_m, settle_s)
+    if not ses.simulated:
+        return _run_move_realtime(ses, plan)
+    dt = ses.dt_s
     n = int(round(plan.total_s / dt)) + 1
     rec = Recording(n)
-    t_move = backend.read()[idx].t_s + plan.hold_before_s
-    moved = False
-    truth = truth_of(backend, idx)
+    t_move = ses.next_t() + plan.hold_before_s
+    moved = None
+    ax, slot, truth = ses.control, ses.slot, ses.truth
     for _ in range(n):
-        s = backend.read()[idx]
-        if not moved and s.t_s >= t_move - 0.5 * dt:
-            ax.move_to(plan.target_m, s.t_s, plan.duration_s)
-            moved = True
-        tv = truth() if truth is not None else None  # the plant at the sample instant
-        p_h, p_r = s.p_head_Pa, s.p_rod_Pa
-        tick()
+        if moved is None and ses.next_t() >= t_move - 0.5 * dt:
+            moved = ses.plan_move(plan.target_m, ses.next_t(), plan.duration_s)
+            ses.post(moved)
+        tv = truth() if truth is not None else None  # the plant at the instant of the sample the tick reads
+        ses.step()
+        if moved is not None and moved.done and not moved.ok:
+            raise ExperimentAborted(f"axis {ses.axis_name}: the move was not taken ({moved.reason})")
         # What the controller saw and commanded at that tick.
-        rec.add(ax.t_s, ax, p_h, p_r, tv)
+        rec.add(ax.t_s, ax, slot.p_head_Pa, slot.p_rod_Pa, tv)
     return rec
+
+
+#: Recording column <- telemetry field of the axis (real time: what the row carries).
+_FROM_ROW = {"x_d": "desired_position_m", "v_d": "desired_velocity_m_per_s", "x": "position_m",
+             "v_hat": "velocity_m_per_s", "acc_hat": "accel_m_per_s2", "f_coulomb_hat": "friction_N",
+             "f_applied": "force_N", "p_head": "p_head_Pa", "p_rod": "p_rod_Pa", "current": "current_A"}
+
+
+def _run_move_realtime(ses: Session, plan: MovePlan) -> Recording:
+    """Real time: the loop runs on its thread; the move is handed over ahead of its start time and
+    the rows are read from the telemetry ring as they come."""
+    ring = ses.loop.telemetry
+    cursor = ring.written
+    chunks = []
+    pm = ses.plan_move(plan.target_m, ses.clock.now_s() + ses.cfg.loop.target_apply_margin_s + plan.hold_before_s,
+                       plan.duration_s)
+    t0 = pm.t_apply_s - plan.hold_before_s
+    t_end = t0 + plan.total_s
+    ses.post(pm)
+    while True:
+        ses.until(min(ses.loop.t_s + 0.05, t_end + ses.dt_s))
+        rows, cursor, lost = ring.read(cursor)
+        if lost:
+            raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
+        chunks.append(rows)
+        if pm.done and not pm.ok:
+            raise ExperimentAborted(f"axis {ses.axis_name}: the move was not taken ({pm.reason})")
+        if rows.size and rows[-1, 1] >= t_end:
+            break
+        time.sleep(0.0)
+    rows = np.concatenate(chunks)
+    base = len(HEAD_FIELDS) + ses.index * len(AXIS_FIELDS)
+    t = rows[:, 1]
+    keep = (t >= t0 - 0.5 * ses.dt_s) & (t <= t_end + 0.5 * ses.dt_s)
+    rows = rows[keep]
+    rec = Recording(len(rows))
+    rec.n = len(rows)
+    rec.data["t"][:] = rows[:, 1]
+    for col, fld in _FROM_ROW.items():
+        rec.data[col][:] = rows[:, base + AXIS_FIELDS.index(fld)]
+    return rec
+
+
+__all__ = ["MovePlan", "hal_options", "run_move"]

@@ -1,41 +1,52 @@
-"""A lockstep session on one axis for the commissioning experiments: open, check, tick, record, close.
+"""An experiment drives the daemon's own control loop: open, check, tick, record, close.
 
-``lockstep_session(...)`` opens the configured HAL backend (the ``embedded`` plant in-process, or
-the ``emulator`` process on loopback, started and always stopped here the way ``experiment
-compare`` does it), and yields a ``Session``. The session
+``experiment_session(...)`` opens the backend through ``hal.open_backend`` (which starts the emulator
+process when the backend's options ask for one, and stops it on close) and yields a ``Session``: a
+``ControlLoop`` (``daemon/runtime/loop.py``, the tick ``hydrotrack run`` runs) on that backend, with the
+clock the backend needs. In lockstep the experiment itself calls ``step()`` (one tick of the loop, on
+this thread, so it may read the axis's controller between ticks); in real time the loop runs on its
+own thread (``ControlLoop.run``) and the experiment reads the telemetry ring. Either way:
 
-- refuses to start (``ExperimentRefused``) when the axis is faulted (a sensor invalid, the valve in
-  its fail-safe, a device fault, the emulator's valve-stuck or supply-lost status) or stands outside
-  its soft limits (``preflight``), and checks a requested excursion against them
-  (``require_inside``) before anything moves;
-- holds every other configured axis where it is, with its own configured controller, every tick;
-- drives the experiment axis either closed loop (an ``AxisControl``: approach, settle, follow a
-  reference) or open loop (a raw valve current, the quasi-static test);
-- aborts (``ExperimentAborted``, valves safe) if the axis faults while the experiment runs, or goes
-  beyond a soft limit by more than the axis's supervision margin (``safety.soft_limit_margin_m``);
-- reports ground truth where the backend has it (``truth``: the embedded plant or the emulator's
-  TRUTH frames; None on hardware).
-
-Nothing here is on the daemon's 1 kHz path: it is the experiments' own lockstep loop.
+- it refuses to start (``ExperimentRefused``) when an axis is faulted (the loop's supervision on the
+  first samples, and the emulated plant's own known faults, ``plant_faults()``) or the experiment
+  axis stands outside its soft limits; ``require_inside`` checks a requested excursion before
+  anything moves;
+- every configured axis is enabled and held by its controller; the experiment axis moves through
+  the loop's mailbox (a planned move, a gain override, an open-loop current reference);
+- a fault while it runs is the loop's fault: the valves go safe in that tick, and the experiment
+  raises ``ExperimentAborted`` with the fault's message;
+- ground truth comes from the backend's ``truth()`` where it has one (None on a machine).
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
+import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
 from typing import Any
 
+import hal
 from daemon.config import AxisConfig, DaemonConfig
 from daemon.control.axis import AxisControl
-from daemon.experiments.runner import hal_options, open_backend, truth_of
-from hal import HalBackend, SensorSample, ValveCommand
+from daemon.control.controllers import ControlGains, ControllerKind
+from daemon.control.trajectory import Trajectory
+from daemon.loop.clock import LockstepClock, RealTimeClock
+from daemon.runtime.api import TargetRequest
+from daemon.runtime.faults import FaultCode, fault_message
+from daemon.runtime.loop import AxisSlot, ControlLoop
+from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
+from daemon.runtime.planner import Planner
+from daemon.runtime.states import AxisState
+from hal import PLANT_OPTIONS, HalBackend, SensorSample
 
-
-#: Backends that are an emulated plant and take its options (seed, initial position, overrides).
-PLANT_BACKENDS = frozenset({"embedded", "emulator"})
+_FAULT, _INIT = int(AxisState.FAULT), int(AxisState.INIT)
+_SOFT_LIMIT = int(FaultCode.SOFT_LIMIT)
+#: Real time: how long the first good samples may take before an axis counts as faulted.
+REALTIME_STARTUP_S = 0.5
+_REPLY_TIMEOUT_S = 2.0
 
 
 class ExperimentRefused(Exception):
@@ -44,32 +55,7 @@ class ExperimentRefused(Exception):
 
 
 class ExperimentAborted(Exception):
-    """The experiment stopped part-way (the axis faulted); the valves were put to their safe output."""
-
-
-def _fault_of(sample: SensorSample, backend: HalBackend, index: int) -> str:
-    """Why the axis cannot be driven, or "" when it can."""
-    problems = []
-    if not sample.position_valid:
-        problems.append("position sensor reports invalid")
-    if not sample.p_head_valid:
-        problems.append("head-side pressure transducer reports invalid")
-    if not sample.p_rod_valid:
-        problems.append("rod-side pressure transducer reports invalid")
-    if sample.valve_failsafe:
-        problems.append("valve amplifier is in its fail-safe state")
-    if sample.device_fault:
-        problems.append(f"device fault: {sample.device_fault}")
-    bits = getattr(backend, "status_bits", None)  # the emulator backend's raw status of the frame
-    if bits is not None:
-        from hal import wire
-
-        st = bits[index]
-        if st & wire.ST_VALVE_STUCK:
-            problems.append("valve spool stuck")
-        if st & wire.ST_SUPPLY_LOST:
-            problems.append("supply pressure lost")
-    return "; ".join(problems)
+    """The experiment stopped part-way (the loop latched a fault); the valves were put to their safe output."""
 
 
 def require_inside(axis_name: str, axis: AxisConfig, lo_m: float, hi_m: float, what: str) -> None:
@@ -80,6 +66,30 @@ def require_inside(axis_name: str, axis: AxisConfig, lo_m: float, hi_m: float, w
             f"axis {axis_name}: {what} spans {lo_m * 1e3:.2f} .. {hi_m * 1e3:.2f} mm, which leaves the soft "
             f"limits [{lim.soft_min_m * 1e3:.2f}, {lim.soft_max_m * 1e3:.2f}] mm; change the experiment's "
             "settings (see [experiments.*] in the config or --set)")
+
+
+class ConstantCurrent:
+    """An open-loop current reference that holds one value (settable between ticks)."""
+
+    __slots__ = ("current_A",)
+
+    def __init__(self, current_A: float) -> None:
+        self.current_A = current_A
+
+    def current_at(self, t_s: float) -> float:
+        return self.current_A
+
+
+class SineCurrent:
+    """i(t) = A sin(2 pi (t - t0) / T): the quasi-static test's open-loop reference."""
+
+    __slots__ = ("t0_s", "amplitude_A", "omega_rad_s")
+
+    def __init__(self, t0_s: float, amplitude_A: float, period_s: float) -> None:
+        self.t0_s, self.amplitude_A, self.omega_rad_s = t0_s, amplitude_A, 2.0 * math.pi / period_s
+
+    def current_at(self, t_s: float) -> float:
+        return self.amplitude_A * math.sin(self.omega_rad_s * (t_s - self.t0_s))
 
 
 class Progress:
@@ -121,31 +131,26 @@ class Progress:
         self.stream.flush()
 
 
-@dataclass
 class Session:
-    """One open lockstep backend with the experiment axis picked out."""
+    """One open backend, the daemon's control loop on it, the experiment axis picked out."""
 
-    cfg: DaemonConfig
-    backend: HalBackend
-    axis_name: str
-    hal_name: str
-    index: int = 0
-    axes: list[AxisControl] = field(default_factory=list)
-    commands: list[ValveCommand] = field(default_factory=list)
-    truth: Callable[[], tuple[float, float, float, float, float]] | None = None
-    notes: list[str] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        cfg = self.cfg
-        self.index = list(cfg.axes).index(self.axis_name)
-        self.axes = [AxisControl(name, cfg.axes[name], cfg.sample_period_s) for name in cfg.axes]
-        self.commands = [ValveCommand(name) for name in cfg.axes]
-        # the safety net under every experiment's own checks: beyond a soft limit by more than the
-        # axis's supervision margin (the daemon latches a fault there too) the run is aborted
-        lim = self.axis_cfg.limits
-        safety = getattr(self.axis_cfg, "safety", None)
-        self._margin_m = float(getattr(safety, "soft_limit_margin_m", 0.002))
-        self._lo_m, self._hi_m = lim.soft_min_m - self._margin_m, lim.soft_max_m + self._margin_m
+    def __init__(self, cfg: DaemonConfig, backend: HalBackend, axis_name: str, hal_name: str,
+                 kind: ControllerKind | None = None) -> None:
+        self.cfg, self.backend, self.axis_name, self.hal_name = cfg, backend, axis_name, hal_name
+        self.index = list(backend.axes).index(axis_name)
+        self.simulated = bool(backend.lockstep)
+        dt = cfg.sample_period_s
+        clock = LockstepClock(dt) if self.simulated else RealTimeClock(dt, cfg.loop.busy_wait_s)
+        self.loop = ControlLoop(cfg, backend, clock, kind=kind)
+        self.clock = clock
+        self.planner = Planner(self.loop)
+        self.truth_samples = tuple(backend.truth())
+        ts = self.truth_samples[self.index] if self.truth_samples else None
+        self.truth = None if ts is None else (
+            lambda: (ts.position_m, ts.velocity_m_per_s, ts.acceleration_m_per_s2, ts.friction_N, ts.spool))
+        self._thread: threading.Thread | None = None
+        self._loop_error: BaseException | None = None
+        self._starting = False
 
     # -- state -------------------------------------------------------------------------------------
     @property
@@ -153,161 +158,283 @@ class Session:
         return self.cfg.axes[self.axis_name]
 
     @property
+    def slot(self) -> AxisSlot:
+        return self.loop.slots[self.index]
+
+    @property
     def control(self) -> AxisControl:
-        """The experiment axis's controller (used when it is driven closed loop)."""
-        return self.axes[self.index]
+        """The experiment axis's controller in the loop (read it between ticks, in lockstep)."""
+        return self.loop.slots[self.index].ctrl
 
     @property
     def dt_s(self) -> float:
         return self.cfg.sample_period_s
 
     def sample(self) -> SensorSample:
+        """Lockstep: the sample the next tick will read."""
         return self.backend.read()[self.index]
 
-    def preflight(self) -> SensorSample:
-        """Refuse to start when the axis is faulted or outside its soft limits; then start holding.
+    def next_t(self) -> float:
+        """Lockstep: the time of the next tick (the clock's own product, so it is that tick's t exactly)."""
+        c = self.clock
+        return (c.tick_index + 1) * c.period_s
 
-        A lockstep backend's present sample may predate a fault raised since (the emulator's frame
-        of the instant it was opened); one period with every valve disabled (its safe output, no
-        current follows) brings a sample measured now."""
-        if self.backend.lockstep:
-            for c in self.commands:
-                c.enable, c.current_A = False, 0.0
-                c.seq += 1
-            self.backend.write(self.commands)
-            for c in self.commands:
-                c.enable = True
-        samples = self.backend.read()
-        s = samples[self.index]
-        fault = _fault_of(s, self.backend, self.index)
-        if fault:
-            raise ExperimentRefused(f"axis {self.axis_name} is faulted ({fault}); clear the fault first")
-        lim = self.axis_cfg.limits
-        if not lim.soft_min_m <= s.position_m <= lim.soft_max_m:
-            raise ExperimentRefused(
-                f"axis {self.axis_name} stands at {s.position_m * 1e3:.2f} mm, outside its soft limits "
-                f"[{lim.soft_min_m * 1e3:.2f}, {lim.soft_max_m * 1e3:.2f}] mm; bring it inside before "
-                "running an experiment")
-        for a, smp in zip(self.axes, samples):
-            a.start(smp, smp.t_s)
-        return s
+    def now_s(self) -> float:
+        return self.loop.t_s
 
     # -- ticking -----------------------------------------------------------------------------------
-    def tick(self, open_loop_current_A: float | None = None) -> SensorSample:
-        """One period: every axis's controller steps (the experiment axis's too, unless an open-loop
-        current is given), the commands go out, the backend advances. Returns the experiment
-        axis's sample of the new instant."""
-        samples = self.backend.read()
-        for k, (a, s, c) in enumerate(zip(self.axes, samples, self.commands)):
-            i = a.step(s, s.t_s)
-            if k == self.index and open_loop_current_A is not None:
-                i = open_loop_current_A
-                a.current_A = i
-            c.current_A = i
-            c.seq += 1
-        self.backend.write(self.commands)
-        s = self.backend.read()[self.index]
-        fault = _fault_of(s, self.backend, self.index)
-        if not fault and not self._lo_m <= s.position_m <= self._hi_m:
-            fault = (f"at {s.position_m * 1e3:.2f} mm it is beyond its soft limits by more than "
-                     f"{self._margin_m * 1e3:.1f} mm")
-        if fault:
+    def step(self) -> None:
+        """Lockstep: one tick of the loop; raises when it latched a fault (pre-flight: the checks do)."""
+        clock = self.clock
+        t = clock.wait_next()
+        self.loop.tick(t)
+        clock.end_compute()
+        if not self._starting:
+            for slot in self.loop.slots:
+                if slot.state == _FAULT:
+                    self._stopped_by(slot)
+
+    def tick(self, open_loop_current_A: float | None = None) -> None:
+        """One tick (lockstep); with ``open_loop_current_A`` the experiment axis runs open loop on that
+        constant current (switched over in this tick)."""
+        if open_loop_current_A is not None:
+            src = self.control.open_loop
+            if isinstance(src, ConstantCurrent):
+                src.current_A = open_loop_current_A
+            else:
+                self.loop.post(Command(CommandKind.OPEN_LOOP, self.index, ConstantCurrent(open_loop_current_A)))
+        self.step()
+
+    def _stopped_by(self, slot: AxisSlot) -> None:
+        self.backend.safe()
+        msg = fault_message(slot.fault_code, slot.fault_a, slot.fault_b, slot.fault_detail)
+        if self._starting:
+            raise ExperimentRefused(f"axis {slot.name} is faulted ({msg}); clear the fault first")
+        raise ExperimentAborted(f"axis {slot.name} faulted during the experiment at t = {slot.fault_t_s:.3f} s "
+                                f"({msg}); valves set safe")
+
+    def _wait(self, done, what: str, timeout_s: float) -> None:
+        """Real time: poll ``done()`` while the loop thread runs; a fault or a dead loop stops it."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            for slot in self.loop.slots:
+                if slot.state == _FAULT and not self._starting:
+                    self._stopped_by(slot)
+            if self._thread is None or not self._thread.is_alive():
+                raise ExperimentAborted(f"the control loop stopped ({self._loop_error!r}); valves set safe")
+            if time.monotonic() > deadline:
+                raise ExperimentAborted(f"{what}: not done within {timeout_s:.1f} s")
+            time.sleep(0.002)
+
+    def until(self, t_s: float) -> None:
+        """Run the loop up to loop time ``t_s`` (lockstep: ticking; real time: waiting)."""
+        if self.simulated:
+            while self.next_t() < t_s:
+                self.step()
+        else:
+            self._wait(lambda: self.loop.t_s >= t_s, f"loop time {t_s:.3f} s", t_s - self.loop.t_s + 5.0)
+
+    def post(self, msg) -> None:
+        """Hand a command or a move to the loop's mailbox; the next tick serves it."""
+        self.loop.post(msg)
+
+    def command(self, kind: CommandKind, axis: int = -1, arg: object = None) -> None:
+        """Post a command and have it served (lockstep: by one tick); refused -> ``ExperimentRefused``."""
+        cmd = Command(kind, axis, arg)
+        self.loop.post(cmd)
+        if self.simulated:
+            self.step()
+        else:
+            self._wait(lambda: cmd.done, f"command {kind.name}", _REPLY_TIMEOUT_S)
+        if not cmd.ok:
+            raise ExperimentRefused(f"{kind.name.lower()}: {cmd.reason}")
+
+    # -- start -------------------------------------------------------------------------------------
+    def _start_thread(self) -> None:
+        sys.setswitchinterval(self.cfg.loop.gil_switch_interval_s)
+
+        def body() -> None:
+            try:
+                self.loop.run()
+            except BaseException as exc:  # noqa: BLE001 - the experiment reports it (ExperimentAborted)
+                self._loop_error = exc
+
+        self._thread = threading.Thread(target=body, name="hydrotrack-experiment-loop", daemon=True)
+        self._thread.start()
+
+    def preflight(self) -> SensorSample | None:
+        """Refuse to start when an axis is faulted or the experiment axis stands outside its soft
+        limits; then enable every axis (each holds where it is). Returns (lockstep) the sample the
+        next tick reads."""
+        loop = self.loop
+        self._starting = True
+        try:
+            if self.simulated:
+                # A lockstep backend's present sample may predate a fault raised since (the emulator's
+                # frame of the instant it was opened): the first tick (valves disabled) is not judged,
+                # the second, on a sample measured now, is.
+                loop.startup_timeout_s = 1.5 * self.dt_s
+                self.step()
+                self.step()
+            else:
+                loop.startup_timeout_s = REALTIME_STARTUP_S
+                self._start_thread()
+                self._wait(lambda: all(s.state != _INIT for s in loop.slots), "start-up",
+                           REALTIME_STARTUP_S + 5.0)
+            self._refuse_unsafe()
+            self.command(CommandKind.ENABLE)
+            self._refuse_unsafe()
+        finally:
+            self._starting = False
+        return self.sample() if self.simulated else None
+
+    def _refuse_unsafe(self) -> None:
+        slot = self.slot
+        if slot.state == _FAULT and slot.fault_code != _SOFT_LIMIT:
+            self._stopped_by(slot)
+        lim = self.axis_cfg.limits
+        x = slot.sample.position_m if slot.sample is not None else slot.ctrl.position_m  # the newest measurement
+        if not lim.soft_min_m <= x <= lim.soft_max_m:
             self.backend.safe()
-            raise ExperimentAborted(f"axis {self.axis_name} faulted during the experiment at t = {s.t_s:.3f} s "
-                                    f"({fault}); valves set safe")
-        return s
+            raise ExperimentRefused(
+                f"axis {self.axis_name} stands at {x * 1e3:.2f} mm, outside its soft limits "
+                f"[{lim.soft_min_m * 1e3:.2f}, {lim.soft_max_m * 1e3:.2f}] mm; bring it inside before "
+                "running an experiment")
+        for other in self.loop.slots:
+            if other.state == _FAULT:
+                self._stopped_by(other)
+        known = self.backend.plant_faults()[self.index]
+        if known:
+            self.backend.safe()
+            raise ExperimentRefused(f"axis {self.axis_name} is faulted ({known}); clear the fault first")
+
+    # -- moves -------------------------------------------------------------------------------------
+    def plan_move(self, target_m: float, t_apply_s: float, duration_s: float | None = None) -> ApplyMove:
+        """The loop's planner: a quintic from the axis's desired state at ``t_apply_s``."""
+        req = TargetRequest("experiment", {self.axis_name: target_m}, duration_s)
+        pm = self.planner.plan_target(req, t_apply_s, 0)
+        if not isinstance(pm, ApplyMove):
+            raise ExperimentRefused(f"axis {self.axis_name}: {pm}")
+        return pm
+
+    def follow(self, reference, t_apply_s: float) -> ApplyMove:
+        """An ``ApplyMove`` handing the axis a reference of the experiment's own (duck-typed trajectory)."""
+        slot = self.slot
+        return ApplyMove(0, (self.index,), (reference,), t_apply_s, ((self.index, slot.gen),))
+
+    def move(self, target_m: float, duration_s: float | None = None) -> Trajectory:
+        """Plan, hand over, and (lockstep) take the tick that starts it; returns the trajectory."""
+        if self.simulated:
+            pm = self.plan_move(target_m, self.next_t(), duration_s)
+            self.post(pm)
+            self.step()
+        else:
+            pm = self.plan_move(target_m, self.clock.now_s() + self.cfg.loop.target_apply_margin_s, duration_s)
+            self.post(pm)
+            self._wait(lambda: pm.done, "move hand-over", _REPLY_TIMEOUT_S)
+        if not pm.ok:
+            raise ExperimentAborted(f"axis {self.axis_name}: the move was not taken ({pm.reason})")
+        return pm.trajectories[0]
 
     def approach(self, target_m: float, settle_s: float, progress: Progress | None = None) -> None:
         """Closed loop to ``target_m`` with the axis's configured controller, then ``settle_s`` at rest."""
-        ax = self.control
-        s = self.sample()
-        t_end = s.t_s
-        if abs(s.position_m - target_m) > 1e-4:
-            seg = ax.move_to(target_m, s.t_s)
-            t_end = seg.t_end_s
+        x = self.control.position_m if not self.simulated else self.sample().position_m
         if progress is not None:
             progress(0.0, f"approaching {target_m * 1e3:.1f} mm", force=True)
-        while self.sample().t_s < t_end + settle_s:
-            self.tick()
+        if abs(x - target_m) > 1e-4:
+            t_end = self.move(target_m).t_end_s
+        else:
+            t_end = self.next_t() if self.simulated else self.loop.t_s
+        self.until(t_end + settle_s)
+
+    def set_gains(self, gains: ControlGains) -> None:
+        self.command(CommandKind.GAINS, self.index, gains)
 
     def hold_here(self) -> None:
-        """Let the axis's controller hold the present position from now on (the guard's action)."""
-        s = self.sample()
-        self.control.start(s, s.t_s)
+        """Leave open loop: the axis's controller holds the present position from now on."""
+        self.command(CommandKind.OPEN_LOOP, self.index, None)
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self.loop.request_stop()
+            self._thread.join(5.0)
+            self._thread = None
 
 
-def _plant_options(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str], seed: int,
-                   start_m: float | None) -> dict[str, Any]:
-    """Backend options: as ``experiment compare`` builds them, except that an ``initial_position_m``
-    given in the config's ``[hal.options]`` is kept (the axis then starts where the config says and
-    the experiment approaches its start, or refuses if that is outside the soft limits)."""
-    if hal_name not in PLANT_BACKENDS:
-        # a backend that reaches devices (``can``) takes no plant options: the machine is what it is
-        if plant_set:
-            raise ExperimentRefused(f"--plant-set applies to an emulated plant ({', '.join(sorted(PLANT_BACKENDS))}), "
-                                    f"not to the {hal_name!r} backend")
-        return dict(cfg.hal.options) if hal_name == cfg.hal.backend else {}
-    given = cfg.hal.options.get("initial_position_m") if hal_name == cfg.hal.backend else None
-    return hal_options(cfg, hal_name, plant_set, seed, start_m if given is None else None)
+def experiment_options(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str], seed: int, start_m: float | None,
+                       *, keep_configured_start: bool = True, realtime: bool = False) -> dict[str, Any]:
+    """The options to open ``hal_name`` with for an experiment, by what the backend declares.
+
+    An in-process plant takes the plant options itself; a backend that can have its emulator started
+    for the run gets them as ``spawn`` (``hal.open_backend``), built from the plant options of the
+    configured backend; one that reaches devices (or an emulator already running) takes none: the
+    machine is what it is. ``keep_configured_start``: an ``initial_position_m`` in the config's
+    ``[hal.options]`` wins over ``start_m`` (the axis then starts where the config says and the
+    experiment approaches its start, or refuses if that is outside the soft limits).
+    """
+    cls = hal.backend_class(hal_name)
+    configured = dict(cfg.hal.options) if hal_name == cfg.hal.backend else {}
+    base_cls = hal.backend_class(cfg.hal.backend) if cfg.hal.backend in hal.available() else None
+    plant: dict[str, Any] = ({k: v for k, v in cfg.hal.options.items() if k in PLANT_OPTIONS}
+                             if base_cls is not None and base_cls.takes_plant_options else {})
+    if plant_set:
+        plant["plant_set"] = list(plant.get("plant_set", [])) + list(plant_set)
+    plant["seed"] = seed
+    if start_m is not None and not (keep_configured_start and "initial_position_m" in plant):
+        plant["initial_position_m"] = start_m
+    if cls.takes_plant_options:
+        return {**configured, **plant}
+    opts = {k: v for k, v in configured.items() if k not in PLANT_OPTIONS}
+    if cls.spawns_for(opts):
+        if realtime:
+            opts["lockstep"] = False
+        opts["spawn"] = plant
+        return opts
+    if plant_set:
+        raise ExperimentRefused(f"--plant-set applies to an emulated plant that the run starts, not to the "
+                                f"{hal_name!r} backend as configured")
+    return opts
 
 
 @contextlib.contextmanager
-def lockstep_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plant_set: Sequence[str] = (),
-                     seed: int = 1, start_m: float | None = None) -> Iterator[Session]:
-    """Open ``hal_name`` in lockstep for an experiment on ``axis_name``; always close (and stop the
-    emulator process if one was started here)."""
+def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plant_set: Sequence[str] = (),
+                       seed: int = 1, start_m: float | None = None, keep_configured_start: bool = True,
+                       kind: ControllerKind | None = None, realtime: bool = False,
+                       lockstep_only: str = "") -> Iterator[Session]:
+    """Open ``hal_name`` for an experiment on ``axis_name``; always close it (and with it any emulator
+    process started for the run). ``lockstep_only``: why this experiment needs lockstep (it reads
+    the controller between ticks); it is then refused on a backend in real time."""
     if axis_name not in cfg.axes:
         raise ExperimentRefused(f"axis {axis_name!r} is not configured (axes: {', '.join(cfg.axes)})")
-    if hal_name != "emulator":
-        backend = open_backend(cfg, hal_name, _plant_options(cfg, hal_name, plant_set, seed, start_m))
-        try:
-            if not backend.lockstep:
-                raise ExperimentRefused(
-                    f"the {hal_name!r} backend is not in lockstep: these experiments run their own loop, which "
-                    "advances only through a lockstep backend (the embedded plant, the emulator process, or a "
-                    "lockstep CAN emulator); on the machine itself they are not available yet")
-            yield Session(cfg, backend, axis_name, hal_name, truth=truth_of(backend, list(cfg.axes).index(axis_name)))
-        finally:
-            backend.close()
-        return
-
-    from daemon.experiments.emulator_process import PLANT_OPTIONS, emulator_process
-
-    opts = {k: v for k, v in _plant_options(cfg, "emulator", plant_set, seed, start_m).items()
-            if k not in PLANT_OPTIONS}
-    opts.setdefault("lockstep", True)
-    opts.setdefault("timeout_ms", 2000.0)  # lockstep reply time-out: generous on a loaded machine
-    if not opts["lockstep"]:
-        raise ExperimentRefused("experiments need the emulator in lockstep (hal.options.lockstep = true)")
-    if "host" in opts or "port" in opts:
-        with _emulator_session(cfg, axis_name, opts) as s:
-            yield s
-        return
-    plant = _plant_options(cfg, "embedded", plant_set, seed, start_m)
-    with emulator_process(list(cfg.axes), seed=plant.get("seed"), plant_set=plant.get("plant_set", ()),
-                          plant_config=plant.get("plant_config"),
-                          initial_position_m=plant.get("initial_position_m"), lockstep=True) as proc:
-        opts.update(host=proc.host, port=proc.port)
-        with _emulator_session(cfg, axis_name, opts) as s:
-            yield s
-
-
-@contextlib.contextmanager
-def _emulator_session(cfg: DaemonConfig, axis_name: str, opts: dict[str, Any]) -> Iterator[Session]:
-    backend = open_backend(cfg, "emulator", opts)
+    if realtime and lockstep_only:
+        raise ExperimentRefused(f"--realtime: {lockstep_only}")
+    opts = experiment_options(cfg, hal_name, plant_set, seed, start_m,
+                              keep_configured_start=keep_configured_start, realtime=realtime)
+    backend = hal.open_backend(hal_name, list(cfg.axes), opts, cfg.sample_period_s)
     ok = False
     try:
-        session = Session(cfg, backend, axis_name, "emulator",
-                          truth=truth_of(backend, list(cfg.axes).index(axis_name)))
-        yield session
+        if realtime and backend.lockstep:
+            raise ExperimentRefused(f"--realtime: the {hal_name!r} backend runs in lockstep")
+        if lockstep_only and not backend.lockstep:
+            raise ExperimentRefused(f"the {hal_name!r} backend runs in real time, and {lockstep_only}")
+        session = Session(cfg, backend, axis_name, hal_name, kind)
+        try:
+            yield session
+        finally:
+            session.close()
         ok = True
-        status = backend.control("status")  # type: ignore[attr-defined]
+        status = backend.status()
     finally:
         backend.close()
-    trips = status.get("counters", {}).get("watchdog_trips", 0) if ok else 0
+    counters = status.get("counters", {}) if ok else {}
+    trips = counters.get("watchdog_trips", 0) if isinstance(counters, dict) else 0
     if trips:
-        raise ExperimentAborted(f"emulator valve watchdog tripped {trips} time(s) during the experiment "
+        raise ExperimentAborted(f"the emulator's valve watchdog tripped {trips} time(s) during the experiment "
                                 "(client stalled in wall time): the recording is not the commanded one")
 
 
-__all__ = ["ExperimentAborted", "ExperimentRefused", "Progress", "Session", "lockstep_session", "require_inside"]
+#: The name the tests and older callers know.
+lockstep_session = experiment_session
+
+__all__ = ["ConstantCurrent", "ExperimentAborted", "ExperimentRefused", "Progress", "Session", "SineCurrent",
+           "experiment_options", "experiment_session", "lockstep_session", "require_inside"]

@@ -5,7 +5,8 @@ v_d = A w sin(w t), a_d = A w^2 cos(w t), w = 2 pi / T, for a whole number of pe
 starts and ends at rest at c - A. Control: i = K_p (x_d - x), a deliberately low gain (the paper:
 "to observe these phenomena more clearly": lag, flat peaks at reversals, dynamic friction).
 
-While it runs, the combined observer (velocity filter k_v, Friedland-Park k and mu, static-friction
+It runs through the daemon's control loop (``session``): the axis follows the sinusoid as a reference
+handed to the loop, under the loop's supervision. While it runs, the combined observer (velocity filter k_v, Friedland-Park k and mu, static-friction
 interpolation D_v; eqs. 7-18) runs live on every sample, and a second, identical observer beside it
 on the same samples. The convergence experiment resets the first one's friction estimate mid-run;
 the second is the reference it must converge back to (eq. 11 then governs their difference).
@@ -21,10 +22,14 @@ from daemon.config import DaemonConfig, SinusoidExperiment
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.gains import observer_params
 from daemon.control.observer import CombinedObserver, ObserverParams
-from daemon.experiments.session import ExperimentRefused, Progress, lockstep_session, require_inside
+from daemon.experiments.session import ExperimentRefused, Progress, experiment_session, require_inside
+from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
 
 MA = 1e-3
+#: Why the sinusoid experiments need lockstep: they read the live observer between ticks.
+LOCKSTEP_ONLY = ("the sinusoid experiments read the live observer's internal signals (the Coulomb parameter, "
+                 "the static-friction weight) after every tick, which the telemetry row does not carry")
 
 COLUMNS = {
     "t": "s", "x_d": "m", "v_d": "m/s", "a_d": "m/s^2",
@@ -139,7 +144,7 @@ def check_request(cfg: DaemonConfig, s: SinusoidExperiment) -> None:
 
 def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequence[str] = (), *,
         label: str = "sinusoid", reset_at_s: float | None = None, reset_value_N: float = 0.0,
-        hold_after_s: float = 0.3, quiet: bool = False) -> SinusoidRun:
+        hold_after_s: float = 0.3, quiet: bool = False, realtime: bool = False) -> SinusoidRun:
     check_request(cfg, s)
     if reset_at_s is not None and not 0.0 < reset_at_s < s.cycles * s.period_s:
         raise ExperimentRefused(f"reset_at_s {reset_at_s} s must lie inside the run (0 .. {s.cycles * s.period_s} s)")
@@ -154,47 +159,50 @@ def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequ
     progress = Progress(f"{label} {s.axis}", n * dt, quiet)
     start_m = s.center_m - s.amplitude_m
     reset_index = None
-    with lockstep_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=start_m) as ses:
+    with experiment_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=start_m,
+                            realtime=realtime, lockstep_only=LOCKSTEP_ONLY) as ses:
         smp = ses.preflight()
         ax = ses.control
         live, ref = CombinedObserver(params), CombinedObserver(params)
         live.reset(smp.position_m, smp.t_s, smp.seq)
         ref.reset(smp.position_m, smp.t_s, smp.seq)
-        ax.observer = live  # the loop's observer is the experiment's (Fig. 13: live in the loop)
+        # The loop's observer is the experiment's (Fig. 13: live in the loop). Lockstep: between two
+        # ticks on the loop's own thread, so the tick sees the old observer or the new, never half.
+        ax.observer = live
         ses.approach(start_m, s.settle_s, progress)
         # the paper's proportional controller: eq. 35 with K2 = 0 and no deadband correction
         g = ax.gains[ControllerKind.PD]
-        ax.set_gains(ControlGains(ControllerKind.PD, s.p_gain_mA_per_m * MA, 0.0, 0.0, 0.0,
-                                  g.deadband_error_band_m, g.current_limit_A))
-        smp = ses.sample()
-        t0 = smp.t_s + lead * dt
+        ses.post(Command(CommandKind.GAINS, ses.index, ControlGains(
+            ControllerKind.PD, s.p_gain_mA_per_m * MA, 0.0, 0.0, 0.0, g.deadband_error_band_m, g.current_limit_A)))
+        t0 = ses.next_t() + lead * dt
         sref = SinusoidReference(t0, s.center_m, s.amplitude_m, s.period_s, s.cycles)
-        ax.follow(sref)  # type: ignore[arg-type]  # duck-typed reference
+        ses.post(ses.follow(sref, ses.next_t()))  # served with the gains, by the first recorded tick
         truth = ses.truth
+        slot = ses.slot
         d = sig.data
         for _ in range(n):
-            smp = ses.sample()
-            x, ph, pr, ts, seq = smp.position_m, smp.p_head_Pa, smp.p_rod_Pa, smp.t_s, smp.seq
-            f_a = ph * a_h - pr * a_r  # eq. 1
+            smp = ses.sample()  # what the tick reads
+            ts, seq = smp.t_s, smp.seq
             k = sig.row()
             if truth is not None:
                 d["true_x"][k], d["true_v"][k], d["true_a"][k], d["true_friction"][k], d["true_spool"][k] = truth()
-            ses.tick()  # the live observer updates inside the axis's step, on this sample
+            ses.step()  # the live observer updates inside the axis's step, on this sample
+            x, f_a = ax.position_m, ax.force_N  # eq. 1, as the step computed it
             ref.update(x, f_a, ts, seq)
-            sref.evaluate(ts)
-            d["t"][k] = ts - t0
+            t = ax.t_s
+            d["t"][k] = t - t0
             d["x_d"][k], d["v_d"][k], d["a_d"][k] = sref.position_m, sref.velocity_m_per_s, sref.accel_m_per_s2
-            d["x"][k], d["p_head"][k], d["p_rod"][k], d["f_applied"][k] = x, ph, pr, f_a
+            d["x"][k], d["p_head"][k], d["p_rod"][k], d["f_applied"][k] = x, slot.p_head_Pa, slot.p_rod_Pa, f_a
             d["current"][k] = ax.current_A
             d["v_hat"][k], d["coulomb_param_hat"][k] = live.velocity_m_per_s, live.coulomb_param_N
             d["f_coulomb_hat"][k], d["static_weight"][k] = live.coulomb_friction_N, live.static_weight
             d["f_net_hat"][k], d["acc_hat"][k] = live.net_friction_N, live.accel_m_per_s2
             d["coulomb_param_ref"][k], d["f_coulomb_ref"][k] = ref.coulomb_param_N, ref.coulomb_friction_N
-            if reset_at_s is not None and reset_index is None and ts - t0 >= reset_at_s - 0.5 * dt:
-                live.set_friction_estimate(reset_value_N)  # the paper's reset (Fig. 12)
+            if reset_at_s is not None and reset_index is None and t - t0 >= reset_at_s - 0.5 * dt:
+                live.set_friction_estimate(reset_value_N)  # the paper's reset (Fig. 12), between ticks
                 reset_index = k
-            progress(ts - t0, f"x_d {sref.position_m * 1e3:7.2f} mm  x {x * 1e3:7.2f} mm  "
-                              f"F_c^ {live.coulomb_friction_N:+7.1f} N")
+            progress(t - t0, f"x_d {sref.position_m * 1e3:7.2f} mm  x {x * 1e3:7.2f} mm  "
+                             f"F_c^ {live.coulomb_friction_N:+7.1f} N")
         has_truth = truth is not None
     progress.done(f"{sig.n} samples")
     return SinusoidRun(s, s.axis, hal_name, dt, axis.mechanics.mass_kg, params, sig, has_truth, lead,

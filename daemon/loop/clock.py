@@ -39,6 +39,8 @@ class RealTimeClock:
     ``time_ns`` and ``sleep`` are injectable so tests can drive the skip logic on a fake clock.
     """
 
+    simulated = False
+
     __slots__ = ("period_s", "period_ns", "busy_wait_ns", "tick_index", "ticks", "overruns",
                  "skipped_deadlines", "wake_latency", "compute_time", "_t0_ns", "_started",
                  "_wake_ns", "_time_ns", "_sleep")
@@ -124,6 +126,9 @@ class LockstepClock:
     Time is tick_index * period_s (a product, not a running sum, so it does not drift in floating
     point). Compute time is still real (monotonic), so a lockstep run shows what a tick costs.
     """
+
+    #: Time stands still while the loop computes (the loop and the daemon branch on this).
+    simulated = True
 
     __slots__ = ("period_s", "tick_index", "ticks", "overruns", "skipped_deadlines", "wake_latency",
                  "compute_time", "_wake_ns", "_time_ns")

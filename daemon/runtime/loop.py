@@ -45,6 +45,7 @@ _EV_STATE, _EV_FAULT, _EV_APPLIED, _EV_LATE = (int(TickEvent.STATE), int(TickEve
 _EV_AXIS_INPOS, _EV_INPOS, _EV_ABORTED = (int(TickEvent.AXIS_IN_POSITION), int(TickEvent.IN_POSITION),
                                           int(TickEvent.ABORTED))
 _EV_RESET, _EV_COMMAND = int(TickEvent.RESET), int(TickEvent.COMMAND)
+_HAL_DEVICE = int(FaultCode.HAL_DEVICE)
 
 
 #: How long after its start time a planned move may still be taken (see ``_apply_move``).
@@ -56,7 +57,8 @@ class AxisSlot:
 
     __slots__ = ("index", "name", "ctrl", "safety", "command", "state", "gen", "serial", "target_m",
                  "settle_since_s", "in_position", "peak_error_m", "pending_disable", "fault_code",
-                 "fault_a", "fault_b", "fault_detail", "fault_t_s", "fault_mono_s", "sample")
+                 "fault_a", "fault_b", "fault_detail", "fault_t_s", "fault_mono_s", "sample", "p_head_Pa",
+                 "p_rod_Pa")
 
     def __init__(self, index: int, name: str, ctrl: AxisControl, safety: AxisSafety) -> None:
         self.index = index
@@ -78,6 +80,9 @@ class AxisSlot:
         self.fault_t_s = 0.0
         self.fault_mono_s = 0.0   # CLOCK_MONOTONIC at detection: tests on the same host time reactions
         self.sample = None
+        # The pressures of the sample this tick used: a lockstep write() updates the sample objects
+        # in place to the next instant, so telemetry must not read them back after the write.
+        self.p_head_Pa = self.p_rod_Pa = 0.0
 
 
 class ControlLoop:
@@ -87,6 +92,9 @@ class ControlLoop:
         self.backend = backend
         self.clock = clock
         self.period_s = cfg.sample_period_s
+        # Simulated time (lockstep) or real time: the clock says, not the backend's name or kind.
+        self.simulated = bool(clock.simulated)
+        self._dev_faults: Sequence[str] = backend.faults()
         self.slots = tuple(
             AxisSlot(i, name, AxisControl(name, cfg.axes[name], cfg.sample_period_s, kind),
                      AxisSafety(cfg.axes[name], backend.calibration(name)))
@@ -171,6 +179,7 @@ class ControlLoop:
             self.pending_move = None
             self._apply_move(pm, t_s)
         if samples is not None:
+            self._dev_faults = backend.faults()
             self._control(samples, t_s)
             try:
                 backend.write(self.commands)
@@ -180,9 +189,11 @@ class ControlLoop:
 
     def _control(self, samples: Sequence, t_s: float) -> None:
         faulted_now = False
+        dev = self._dev_faults
         for slot in self.slots:
             s = samples[slot.index]
             slot.sample = s
+            slot.p_head_Pa, slot.p_rod_Pa = s.p_head_Pa, s.p_rod_Pa
             state = slot.state
             ctrl = slot.ctrl
             c = slot.command
@@ -192,6 +203,10 @@ class ControlLoop:
                 continue
             safety = slot.safety
             code = safety.check_sensors(s, t_s)
+            if not code and dev[slot.index]:  # the backend's fault channel (a stuck spool, supply lost)
+                code = _HAL_DEVICE
+                safety.a = safety.b = 0.0
+                safety.detail = dev[slot.index]
             if code:
                 if state == _INIT and t_s < self.startup_timeout_s:
                     continue  # still waiting for good samples: not a fault yet
@@ -320,7 +335,7 @@ class ControlLoop:
         while box:
             msg = box.popleft()
             if isinstance(msg, ApplyMove):
-                if self.backend.lockstep:
+                if self.simulated:
                     self._apply_move(msg, t_s)  # simulated time waits: applied exactly now
                 else:
                     old = self.pending_move
@@ -365,11 +380,37 @@ class ControlLoop:
                     refused.append(f"{slot.name} is MOVING: switch controllers at rest")
                 else:
                     slot.ctrl.select(cmd.arg)
+            elif kind == CommandKind.GAINS:
+                if st == _MOVING:
+                    refused.append(f"{slot.name} is MOVING: change gains at rest")
+                else:
+                    slot.ctrl.set_gains(cmd.arg)
+            elif kind == CommandKind.OPEN_LOOP:
+                self._open_loop(slot, cmd.arg, t_s, samples, refused)
         if kind == CommandKind.RESET and samples is not None and not refused:
             self.link_ok = True
             self.overrun_streak = 0
         self.events.record(_EV_COMMAND, t_s, cmd.axis, int(kind), 0, 0.0 if refused else 1.0)
         cmd.finish(not refused, "; ".join(refused))
+
+    def _open_loop(self, slot: AxisSlot, source, t_s: float, samples, refused: list[str]) -> None:
+        """Hand the axis's current to a preset reference (``source.current_at(t)``), or take it back
+        (None): the axis then holds where it is, closed loop. Sensors and soft limits stay supervised."""
+        st = slot.state
+        if source is not None:
+            if st != _ENABLED:
+                refused.append(f"{slot.name} is {AxisState(st).name}: open loop starts from an enabled axis at rest")
+                return
+            slot.ctrl.open_loop = source
+            slot.gen += 1
+            return
+        if slot.ctrl.open_loop is None:
+            return
+        slot.ctrl.open_loop = None
+        if st in (_ENABLED, _MOVING) and samples is not None:
+            slot.ctrl.start(samples[slot.index], t_s)  # hold here
+            slot.safety.restart_control()
+        slot.gen += 1
 
     def _reset(self, slot: AxisSlot, t_s: float, samples, refused: list[str]) -> None:
         if samples is None:
@@ -412,8 +453,8 @@ class ControlLoop:
             buf[o + 5] = obs.coulomb_friction_N
             buf[o + 6] = ctrl.force_N
             if s is not None:
-                buf[o + 7] = s.p_head_Pa
-                buf[o + 8] = s.p_rod_Pa
+                buf[o + 7] = slot.p_head_Pa
+                buf[o + 8] = slot.p_rod_Pa
             buf[o + 9] = slot.command.current_A if slot.command.enable else 0.0
             buf[o + 10] = slot.state
             o += _N_AXIS_FIELDS
@@ -426,7 +467,7 @@ class ControlLoop:
         clock = self.clock
         wait, end = clock.wait_next, clock.end_compute
         limit = self.overrun_limit
-        lockstep = self.backend.lockstep
+        lockstep = self.simulated
         ring = self.telemetry
         self.running = True
         try:

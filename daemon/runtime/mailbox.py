@@ -59,6 +59,8 @@ class CommandKind(enum.IntEnum):
     RESET = 3
     SELECT = 4       # arg: ControllerKind
     PLAN = 5         # lockstep only: the tick plans ``arg`` (a callable returning an ApplyMove or a reason)
+    GAINS = 6        # arg: ControlGains for this run (gain search, commissioning); at rest only
+    OPEN_LOOP = 7    # arg: a preset current reference (``current_at(t_s)``), or None to hold closed loop again
 
 
 class Command(Reply):

@@ -14,8 +14,8 @@ Options:
 
 ``truth()`` (also ``subscribe_truth()``) asks the emulator for TRUTH frames; the returned per-axis
 ``TruthSample`` objects are updated in place by ``read()`` (and while a lockstep ``write()`` waits),
-so an experiment sees the ground truth of the same instant as the sensor sample. ``faults()`` is the
-frame's status bits that no sample field carries (spool stuck, supply lost); ``status()`` the
+so an experiment sees the ground truth of the same instant as the sensor sample. ``plant_faults()`` is
+the frame's status bits that no sample field carries (spool stuck, supply lost); ``status()`` the
 emulator's own status (its counters: ``watchdog_trips``, ...). Without ``host``/``port`` the
 opener can start the emulator process for the run (``spawns_for``; ``hal.open_backend``).
 """
@@ -355,7 +355,7 @@ class EmulatorBackend(hal.HalBackend):
     def truth(self) -> tuple[TruthSample, ...]:
         return self.subscribe_truth()
 
-    def faults(self) -> Sequence[str]:
+    def plant_faults(self) -> Sequence[str]:
         return self._faults
 
     def status(self) -> dict[str, Any]:
