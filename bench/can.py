@@ -52,61 +52,73 @@ def can_tick(opts: BenchOptions) -> dict:
 
     import hal
     from daemon.config import load_config
-    from daemon.control.axis import AxisControl
     from daemon.control.controllers import ControllerKind
-    from daemon.experiments.can_process import can_emulator_process
     from daemon.loop.clock import RealTimeClock
     from daemon.loop.rt import setup_realtime
-    from hal import ValveCommand
+    from daemon.runtime.faults import fault_message
+    from daemon.runtime.loop import ControlLoop
+    from daemon.runtime.mailbox import Command, CommandKind
 
     cfg = load_config(None)
     axes = list(cfg.axes)[:2]
     seconds = max(2.0, min(opts.seconds, 15.0))
     rt = setup_realtime()
-    with can_emulator_process(axes, seed=1, lockstep=False) as emu:
-        b = hal.create("can", axes, emu.backend_options(), cfg.sample_period_s)
-        b.open()
-        ctl = [AxisControl(ax, cfg.axes[ax], cfg.sample_period_s, ControllerKind.AFC) for ax in axes]
-        cmds = [ValveCommand(ax) for ax in axes]
-        for a, s in zip(ctl, b.read()):
-            a.start(s, s.t_s)
-        n = int(seconds / cfg.sample_period_s)
-        io_ns = np.zeros(n, dtype=np.int64)
-        fresh = 0
-        last_seq = [s.seq for s in b.read()]
-        faults: list[str] = []
-        link_error = ""
-        clock = RealTimeClock(cfg.sample_period_s, busy_wait_s=opts.busy_wait_s)
-        perf = time.perf_counter_ns
-        gc.collect()
-        gc.freeze()
-        clock.start()
+    # the can backend against the emulator's CAN face in real time (started for the run, stopped on close)
+    b = hal.open_backend("can", axes, {"spawn": {"seed": 1}, "lockstep": False}, cfg.sample_period_s)
+    # the daemon's tick, as hydrotrack run drives it (supervision and telemetry included); the
+    # backend's read() and write() timed inside it by thin wrappers (bench-only instrumentation)
+    perf = time.perf_counter_ns
+    io = [0]
+    read, write = b.read, b.write
+
+    def timed_read():
+        t0 = perf()
         try:
-            for k in range(n):
-                clock.wait_next()
-                t0 = perf()
-                samples = b.read()
-                t1 = perf()
-                for a, s, c in zip(ctl, samples, cmds):
-                    c.current_A = a.step(s, s.t_s)
-                t2 = perf()
-                b.write(cmds)
-                t3 = perf()
-                clock.end_compute()
-                io_ns[k] = (t1 - t0) + (t3 - t2)
-                if samples[0].seq != last_seq[0]:
-                    fresh += 1
-                    last_seq[0] = samples[0].seq
-                for s in samples:
-                    if s.device_fault and s.device_fault not in faults:
-                        faults.append(s.device_fault)  # off the figures' path: rare
-        except hal.HalLinkError as err:
-            link_error = str(err)
-            n = max(1, clock.ticks)
-            io_ns = io_ns[:n]
+            return read()
         finally:
-            gc.unfreeze()
-            b.close()
+            io[0] += perf() - t0
+
+    def timed_write(commands):
+        t0 = perf()
+        try:
+            write(commands)
+        finally:
+            io[0] += perf() - t0
+
+    b.read, b.write = timed_read, timed_write
+    clock = RealTimeClock(cfg.sample_period_s, busy_wait_s=opts.busy_wait_s)
+    loop = ControlLoop(cfg, b, clock, kind=ControllerKind.AFC)
+    n = int(seconds / cfg.sample_period_s)
+    io_ns = np.zeros(n, dtype=np.int64)
+    fresh = 0
+    last_seq = -1
+    faults: list[str] = []
+    link_error = ""
+    gc.collect()
+    gc.freeze()
+    clock.start()
+    try:
+        for k in range(n):
+            t = clock.wait_next()
+            io[0] = 0
+            loop.tick(t)
+            clock.end_compute()
+            io_ns[k] = io[0]
+            if k == 1:
+                loop.post(Command(CommandKind.ENABLE))
+            seq = loop.slots[0].sample.seq if loop.slots[0].sample is not None else -1
+            if seq != last_seq:
+                fresh += 1
+                last_seq = seq
+            if not loop.link_ok:
+                link_error = loop.link_error
+                n = max(1, k + 1)
+                io_ns = io_ns[:n]
+                break
+    finally:
+        gc.unfreeze()
+        faults = [fault_message(s.fault_code, s.fault_a, s.fault_b, s.fault_detail) for s in loop.slots if s.fault_code]
+        b.close()
     ct = clock.compute_time
     r = {
         "ticks": n, "seconds": seconds, "rt": rt.as_dict(),
@@ -116,7 +128,7 @@ def can_tick(opts: BenchOptions) -> dict:
         "backend_io_p99_us": float(np.percentile(io_ns, 99)) / 1e3,
         "wake_p99_us": clock.wake_latency.percentile(99) / 1e3, "overruns": clock.overruns,
         "skipped_deadlines": clock.skipped_deadlines, "fresh_position_fraction": fresh / n,
-        "counters": dict(b.counters), "device_faults": faults, "link_error": link_error,
+        "counters": dict(b.counters), "faults": faults, "link_error": link_error,
     }
     if not opts.as_json:
         print(f"can backend, 2 axes, real time over socketcand (emulator process), {n} ticks: "
@@ -125,7 +137,7 @@ def can_tick(opts: BenchOptions) -> dict:
               f"p99 {r['backend_io_p99_us']:.0f} us; wake p99 {r['wake_p99_us']:.0f} us; overruns {r['overruns']}; "
               f"a new position sample at {100 * r['fresh_position_fraction']:.1f} % of ticks", flush=True)
         for f in faults:
-            print(f"  device fault seen: {f}")
+            print(f"  fault latched: {f}")
         if link_error:
             print(f"  link lost: {link_error}")
     r["bus_load"] = _load_table(opts.as_json)
@@ -136,12 +148,9 @@ def can_tick(opts: BenchOptions) -> dict:
 def can_lockstep(opts: BenchOptions, steps: int = 3000) -> dict:
     import hal
     from bench.emulator import lockstep_round_trip
-    from daemon.experiments.can_process import can_emulator_process
 
-    axes = ["x", "y"]
-    with can_emulator_process(axes, seed=1) as emu:
-        b = hal.create("can", axes, emu.backend_options(), 1e-3)
-        r = lockstep_round_trip(b, steps)
+    # the backend starts the emulator's CAN face for the run and stops it on close
+    r = lockstep_round_trip(hal.open_backend("can", ["x", "y"], {"spawn": {"seed": 1}}, 1e-3), steps)
     if not opts.as_json:
         print(f"can lockstep round trip (SYNC -> its TPDOs), 2 axes, {steps} steps: p50 {r['p50_ms']:.3f} ms  "
               f"p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms", flush=True)

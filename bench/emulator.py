@@ -12,12 +12,11 @@ from bench import BenchOptions, benchmark
 
 
 def lockstep_round_trip(b, steps: int) -> dict:
-    """Open ``b`` (a lockstep backend), time ``write()`` + ``read()`` ``steps`` times, close it."""
+    """Time ``write()`` + ``read()`` of ``b`` (an open lockstep backend) ``steps`` times, close it."""
     import numpy as np
 
     from hal import ValveCommand
 
-    b.open()
     cmds = [ValveCommand(a) for a in b.axes]
     rtt_ns = np.empty(steps, dtype=np.int64)
     try:
@@ -36,13 +35,8 @@ def lockstep_round_trip(b, steps: int) -> dict:
 def emulator_round_trip(opts: BenchOptions, steps: int = 2000) -> dict:
     import hal
 
-    from daemon.experiments.emulator_process import emulator_process
-
-    axes = ["x", "y"]
-    with emulator_process(axes, seed=1) as proc:
-        b = hal.create("emulator", axes, {"host": proc.host, "port": proc.port, "lockstep": True,
-                                          "timeout_ms": 2000.0}, 1e-3)
-        r = lockstep_round_trip(b, steps)
+    # the backend starts its emulator process for the run and stops it on close
+    r = lockstep_round_trip(hal.open_backend("emulator", ["x", "y"], {"spawn": {"seed": 1}}, 1e-3), steps)
     if not opts.as_json:
         print(f"emulator lockstep round trip, 2 axes, {steps} steps: p50 {r['p50_ms']:.3f} ms  "
               f"p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms", flush=True)

@@ -48,34 +48,41 @@ def integrator(seconds: float = 2.0) -> dict[str, float]:
 
 def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
     import hal
-    from hal import ValveCommand
 
     from daemon.config import load_config
-    from daemon.control.axis import AxisControl
+    from daemon.loop.clock import LockstepClock
+    from daemon.runtime.loop import ControlLoop
+    from daemon.runtime.mailbox import Command, CommandKind
     from plant_emulator.model import AxisPlant
     from plant_emulator.params import load_plant_params
 
     cfg = load_config()
-    b = hal.create("embedded", list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
-    b.open()
-    axes = [AxisControl(n, cfg.axes[n], cfg.sample_period_s) for n in cfg.axes]
-    cmds = [ValveCommand(n) for n in cfg.axes]
-    for a, s in zip(axes, b.read()):
-        a.start(s, s.t_s)
-    t_end = b.read()[0].t_s + seconds
-    axes[0].move_to(0.2, b.read()[0].t_s)
-    axes[1].move_to(0.1, b.read()[1].t_s)
+
+    # The in-process plant, driven by the daemon's own tick (supervision and telemetry included).
+    name = next(n for n in hal.available() if hal.backend_class(n).takes_plant_options)
+    b = hal.open_backend(name, list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
+    clock = LockstepClock(cfg.sample_period_s)
+    loop = ControlLoop(cfg, b, clock)
+    for _ in range(2):  # INIT -> DISABLED, then enabled
+        loop.tick(clock.wait_next())
+        loop.post(Command(CommandKind.ENABLE))
+    loop.tick(clock.wait_next())
+    t0 = loop.t_s
+    for slot, x in zip(loop.slots, (0.2, 0.1)):
+        slot.ctrl.follow(slot.ctrl.plan(x, t0 + cfg.sample_period_s))
+    t_end = t0 + seconds
     n = 0
     ctrl_ns = 0
     w0 = time.perf_counter()
-    while b.read()[0].t_s < t_end:
+    while loop.t_s < t_end:
+        t = clock.wait_next()
         c0 = time.perf_counter_ns()
-        for a, s, c in zip(axes, b.read(), cmds):
-            c.current_A = a.step(s, s.t_s)
+        loop.tick(t)  # read, supervise, control, write (the plant steps in write), telemetry
         ctrl_ns += time.perf_counter_ns() - c0
-        b.write(cmds)
         n += 1
     wall = time.perf_counter() - w0
+    if any(s.fault_code for s in loop.slots):
+        raise RuntimeError("an axis faulted during the benchmark")
     b.close()
     plant = AxisPlant(load_plant_params(), seed=1)
     w1 = time.perf_counter()
@@ -84,7 +91,7 @@ def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
     wall_plant = time.perf_counter() - w1
     return {"simulated_s": seconds, "two_axes_plant_plus_controller_rt_factor": seconds / wall,
             "one_axis_plant_only_rt_factor": seconds / wall_plant,
-            "controller_step_two_axes_mean_us": ctrl_ns / n / 1e3}
+            "tick_with_plant_two_axes_mean_us": ctrl_ns / n / 1e3}
 
 
 def run() -> dict[str, dict[str, float]]:
@@ -97,10 +104,10 @@ def format_report(r: dict[str, dict[str, float]]) -> str:
         "plant integrator vs Radau (rtol 1e-8), 2 s closed loop:",
         f"  RMS position deviation   {i['rms_position_deviation_um']:.4f} um",
         f"  max position deviation   {i['max_position_deviation_um']:.4f} um",
-        "in-process stepping (embedded backend, lockstep):",
-        f"  two axes, plant + AFC controller   {f['two_axes_plant_plus_controller_rt_factor']:.1f}x real time",
+        "in-process stepping (the in-process plant, lockstep, the daemon's tick):",
+        f"  two axes, plant + the loop's tick   {f['two_axes_plant_plus_controller_rt_factor']:.1f}x real time",
         f"  one axis, plant only               {f['one_axis_plant_only_rt_factor']:.1f}x real time",
-        f"  controller step, two axes (mean)   {f['controller_step_two_axes_mean_us']:.1f} us",
+        f"  loop tick incl. plant, two axes (mean) {f['tick_with_plant_two_axes_mean_us']:.1f} us",
     ])
 
 

@@ -67,6 +67,8 @@ class HalBackend(ABC):
         self.is_open = False
         self._closed = False
         self._no_faults: tuple[str, ...] = ("",) * len(self.axes)
+        #: Event counters (frames, time-outs, ...) a backend keeps for diagnostics; empty when none.
+        self.counters: dict[str, int] = {}
         self._owned: list = []  # closers of what the opener started for this backend (an emulator process)
 
     # -- lifecycle -------------------------------------------------------------------------------

@@ -9,7 +9,9 @@ after the move the position must stay within ``settle_band_m`` of the target ove
 
 Search: a coarse logarithmic grid (K1 x K2 for PD; K1 x K2 x K3 for AFC), then a pattern search
 (halving steps in log space, one gain at a time) from the best grid point. Deterministic: the same
-config, seed and plant give the same answer. One simulation per process, both cores.
+config, seed and plant give the same answer. One simulation per process, both cores. Each candidate
+is one ``compare.run_one``: the move through the daemon's control loop, with its supervision (a
+candidate that faults the loop, a limit cycle saturating the valve say, is disqualified).
 """
 
 from __future__ import annotations
@@ -56,12 +58,16 @@ class Candidate:
 
 def _evaluate(args: tuple) -> Candidate:
     from daemon.experiments.compare import run_one
+    from daemon.experiments.session import ExperimentAborted
 
     cfg, kind, hal_name, plant_set, (k1, k2, k3), band_m, check_s = args
     axis = cfg.axes[cfg.experiments.compare.axis]
     g = replace(control_gains(axis, kind, cfg.sample_period_s), k1_A_per_m=k1 * 1e-3,
                 k2_A_per_m_per_s=k2 * 1e-3, k3_A_per_m_per_s2=k3 * 1e-3)
-    run = run_one(cfg, kind, hal_name, plant_set, gains=g)
+    try:
+        run = run_one(cfg, kind, hal_name, plant_set, gains=g)
+    except ExperimentAborted:  # the loop's supervision stopped it (a fault): disqualified, not the search's end
+        return Candidate(kind, k1, k2, k3, math.inf, math.inf, math.nan, False, math.inf)
     rec, m = run.recording, run.metrics
     t, x = rec["t"], rec["x"]
     e = cfg.experiments.compare
@@ -70,11 +76,12 @@ def _evaluate(args: tuple) -> Candidate:
     return Candidate(kind, k1, k2, k3, m.rms_position_m, m.rms_velocity_m_per_s, m.lag_s, ripple <= band_m, ripple)
 
 
-def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str = "embedded", plant_set: Sequence[str] = (),
+def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str | None = None, plant_set: Sequence[str] = (),
            settle_band_m: float = 0.25e-3, settle_check_s: float = 0.15, refine_steps: int = 3,
            processes: int = 2, progress: Callable[[Candidate], None] | None = None
            ) -> tuple[Candidate, list[Candidate]]:
-    """Return (best, every candidate evaluated, best first)."""
+    """Return (best, every candidate evaluated, best first). ``hal_name`` defaults to the configured backend."""
+    hal_name = hal_name or cfg.hal.backend
     ps = tuple(plant_set)
     seen: dict[tuple[float, float, float], Candidate] = {}
     n_gains = 3 if kind is ControllerKind.AFC else 2

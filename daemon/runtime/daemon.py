@@ -75,13 +75,16 @@ class Daemon:
         """Open the HAL and build the loop (raises ``DaemonError`` with the reason)."""
         cfg = self.cfg
         if self._backend is None:
-            try:
-                self._backend = hal.create(cfg.hal.backend, list(cfg.axes), cfg.hal.options, cfg.sample_period_s)
+            try:  # the one opener (hal.open_backend): it also starts an emulator the options ask for
+                self._backend = hal.open_backend(cfg.hal.backend, list(cfg.axes), cfg.hal.options,
+                                                 cfg.sample_period_s)
+            except hal.HalOpenError as err:
+                raise DaemonError(f"HAL backend {cfg.hal.backend!r} did not open: {err}") from None
             except hal.HalError as err:
                 raise DaemonError(f"HAL backend {cfg.hal.backend!r}: {err}") from None
         b = self._backend
         try:
-            b.open()
+            b.open()  # idempotent: an open backend stays as it is
         except hal.HalError as err:
             raise DaemonError(f"HAL backend {b.name!r} did not open: {err}") from None
         self.lockstep = bool(b.lockstep)
@@ -256,6 +259,7 @@ class Daemon:
                     self._post_stop(time.monotonic() + _REPLY_TIMEOUT_S)  # moving axes stop smoothly first
                 return self._run_command(Command(CommandKind.DISABLE, axis))
             if name == "reset":
+                self.loop.backend.reset_faults()  # the devices' own latched faults first (off the tick)
                 return self._run_command(Command(CommandKind.RESET, axis))
             if name == "controller":
                 kind = str(args.get("kind", "")).lower()
@@ -320,7 +324,7 @@ class Daemon:
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
-                                                     if isinstance(getattr(loop.backend, "counters", None), dict) else {})},
+                                                     if loop.backend.counters else {})},
         }
 
     def add_event_listener(self, callback: Callable[[Event], None]) -> None:
