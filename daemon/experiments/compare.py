@@ -53,7 +53,7 @@ def run_one(cfg: DaemonConfig, kind: ControllerKind, hal_name: str, plant_set: S
     plan = plan or MovePlan.from_experiment(e)
     with experiment_session(cfg, hal_name, e.axis, plant_set=plant_set, seed=e.seed, start_m=plan.start_m,
                             keep_configured_start=False, kind=kind, realtime=realtime) as ses:
-        rec = run_move(ses, plan, gains)
+        rec = run_move(ses, plan, gains, fresh_sample_first=False)
     return ControllerRun(kind, rec, metrics_of(rec, cfg, plan))
 
 

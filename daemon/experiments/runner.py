@@ -53,13 +53,16 @@ def hal_options(cfg: DaemonConfig, backend: str, plant_set: Sequence[str], seed:
     return opts
 
 
-def run_move(ses: Session, plan: MovePlan, gains: ControlGains | None = None, settle_s: float = 0.3) -> Recording:
+def run_move(ses: Session, plan: MovePlan, gains: ControlGains | None = None, settle_s: float = 0.3,
+             fresh_sample_first: bool = True) -> Recording:
     """Hold at the start, move, hold; every other axis holds its position.
 
     Before recording, the axis is brought to ``plan.start_m`` (if the backend does not start it
     there) and left ``settle_s`` to come to rest, so both controllers start from the same state.
+    ``fresh_sample_first``: see ``Session.preflight`` (the compare move starts at once on the plant
+    opened for it; near-limit spends the disabled period first, as their figures of record did).
     """
-    ses.preflight()
+    ses.preflight(fresh_sample_first)
     if gains is not None:
         ses.set_gains(gains)
     ses.approach(plan.start_m, settle_s)

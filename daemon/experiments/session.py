@@ -140,7 +140,10 @@ class Session:
         self.index = list(backend.axes).index(axis_name)
         self.simulated = bool(backend.lockstep)
         dt = cfg.sample_period_s
-        clock = LockstepClock(dt) if self.simulated else RealTimeClock(dt, cfg.loop.busy_wait_s)
+        # Lockstep: the loop's time is the plant's (the time of the sample each tick reads).
+        first = backend.read()[0]
+        clock = (LockstepClock(dt, sim_time_s=lambda: first.t_s) if self.simulated
+                 else RealTimeClock(dt, cfg.loop.busy_wait_s))
         self.loop = ControlLoop(cfg, backend, clock, kind=kind)
         self.clock = clock
         self.planner = Planner(self.loop)
@@ -151,6 +154,7 @@ class Session:
         self._thread: threading.Thread | None = None
         self._loop_error: BaseException | None = None
         self._starting = False
+        self._held_since_s: float | None = None  # when the axes began holding where they are
 
     # -- state -------------------------------------------------------------------------------------
     @property
@@ -175,9 +179,8 @@ class Session:
         return self.backend.read()[self.index]
 
     def next_t(self) -> float:
-        """Lockstep: the time of the next tick (the clock's own product, so it is that tick's t exactly)."""
-        c = self.clock
-        return (c.tick_index + 1) * c.period_s
+        """Lockstep: the time of the next tick (the plant's time of the sample it will read)."""
+        return self.backend.read()[0].t_s
 
     def now_s(self) -> float:
         return self.loop.t_s
@@ -262,38 +265,48 @@ class Session:
         self._thread = threading.Thread(target=body, name="hydrotrack-experiment-loop", daemon=True)
         self._thread.start()
 
-    def preflight(self) -> SensorSample | None:
+    def preflight(self, fresh_sample_first: bool = True) -> SensorSample | None:
         """Refuse to start when an axis is faulted or the experiment axis stands outside its soft
         limits; then enable every axis (each holds where it is). Returns (lockstep) the sample the
-        next tick reads."""
+        next tick reads.
+
+        Lockstep: the axes are enabled on the tick that judges their sample, so a fault found there
+        sends the safe output in that same tick and nothing was commanded. A lockstep backend's
+        present sample may predate a fault raised since (a running emulator's frame of the instant it
+        was opened): ``fresh_sample_first`` spends one period with the valves disabled first, so the
+        sample judged is measured now. A plant opened for the run has no such past (the compare move
+        starts on it at once, as the figures of record were made)."""
         loop = self.loop
         self._starting = True
         try:
             if self.simulated:
-                # A lockstep backend's present sample may predate a fault raised since (the emulator's
-                # frame of the instant it was opened): the first tick (valves disabled) is not judged,
-                # the second, on a sample measured now, is.
-                loop.startup_timeout_s = 1.5 * self.dt_s
-                self.step()
-                self.step()
+                loop.startup_timeout_s = self.next_t() + 0.5 * self.dt_s  # a stale first sample is not judged
+                if fresh_sample_first:
+                    self.step()
+                self._refuse_unsafe(self.backend.read())
+                self.command(CommandKind.ENABLE)
+                self._held_since_s = loop.t_s  # the first controlled tick: holding since then
             else:
                 loop.startup_timeout_s = REALTIME_STARTUP_S
                 self._start_thread()
                 self._wait(lambda: all(s.state != _INIT for s in loop.slots), "start-up",
                            REALTIME_STARTUP_S + 5.0)
-            self._refuse_unsafe()
-            self.command(CommandKind.ENABLE)
-            self._refuse_unsafe()
+                self._refuse_unsafe(None)
+                self.command(CommandKind.ENABLE)
+                self._held_since_s = loop.t_s
+            self._refuse_unsafe(None)
         finally:
             self._starting = False
         return self.sample() if self.simulated else None
 
-    def _refuse_unsafe(self) -> None:
+    def _refuse_unsafe(self, samples: Sequence[SensorSample] | None) -> None:
+        """``samples``: the ones the next tick reads (lockstep, before enabling), else the loop's newest."""
         slot = self.slot
         if slot.state == _FAULT and slot.fault_code != _SOFT_LIMIT:
             self._stopped_by(slot)
         lim = self.axis_cfg.limits
-        x = slot.sample.position_m if slot.sample is not None else slot.ctrl.position_m  # the newest measurement
+        s = samples[self.index] if samples is not None else slot.sample
+        x = s.position_m if s is not None else slot.ctrl.position_m  # the newest measurement
         if not lim.soft_min_m <= x <= lim.soft_max_m:
             self.backend.safe()
             raise ExperimentRefused(
@@ -343,8 +356,11 @@ class Session:
             progress(0.0, f"approaching {target_m * 1e3:.1f} mm", force=True)
         if abs(x - target_m) > 1e-4:
             t_end = self.move(target_m).t_end_s
+        elif self._held_since_s is not None:
+            t_end = self._held_since_s  # already there: at rest since the axis was enabled
         else:
             t_end = self.next_t() if self.simulated else self.loop.t_s
+        self._held_since_s = None
         self.until(t_end + settle_s)
 
     def set_gains(self, gains: ControlGains) -> None:

@@ -124,16 +124,20 @@ class LockstepClock:
     """Simulated time for HIL against a lockstep emulator: one period per tick, no sleeping.
 
     Time is tick_index * period_s (a product, not a running sum, so it does not drift in floating
-    point). Compute time is still real (monotonic), so a lockstep run shows what a tick costs.
+    point), or, with ``sim_time_s``, the simulation's own time of the sample the tick will read (as a
+    ros2_control node with ``use_sim_time`` takes the simulator's clock): the experiments use that, so
+    the reference is evaluated on the plant's clock. Compute time is still real (monotonic), so a
+    lockstep run shows what a tick costs.
     """
 
     #: Time stands still while the loop computes (the loop and the daemon branch on this).
     simulated = True
 
     __slots__ = ("period_s", "tick_index", "ticks", "overruns", "skipped_deadlines", "wake_latency",
-                 "compute_time", "_wake_ns", "_time_ns")
+                 "compute_time", "_wake_ns", "_time_ns", "_sim_time_s", "_t_s")
 
-    def __init__(self, period_s: float, *, time_ns=time.monotonic_ns, histogram_range_s: float = 0.020) -> None:
+    def __init__(self, period_s: float, *, time_ns=time.monotonic_ns, histogram_range_s: float = 0.020,
+                 sim_time_s=None) -> None:
         if period_s <= 0.0:
             raise ValueError("period_s must be > 0")
         self.period_s = period_s
@@ -145,12 +149,14 @@ class LockstepClock:
         self.compute_time = LatencyHistogram(range_ns=int(histogram_range_s * 1e9))
         self._time_ns = time_ns
         self._wake_ns = 0
+        self._sim_time_s = sim_time_s
+        self._t_s = 0.0
 
     def start(self) -> None:
         self.tick_index = 0
 
     def now_s(self) -> float:
-        return self.tick_index * self.period_s
+        return self.tick_index * self.period_s if self._sim_time_s is None else self._t_s
 
     def deadline_s(self) -> float:
         return self.tick_index * self.period_s
@@ -159,7 +165,10 @@ class LockstepClock:
         self.tick_index += 1
         self.ticks += 1
         self._wake_ns = self._time_ns()
-        return self.tick_index * self.period_s
+        if self._sim_time_s is None:
+            return self.tick_index * self.period_s
+        self._t_s = t = self._sim_time_s()
+        return t
 
     def end_compute(self) -> None:
         self.compute_time.record_ns(self._time_ns() - self._wake_ns)

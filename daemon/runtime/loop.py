@@ -361,7 +361,10 @@ class ControlLoop:
         for slot in targets:
             st = slot.state
             if kind == CommandKind.ENABLE:
-                if st == _DISABLED and samples is not None:
+                # INIT with a sample in hand (a lockstep experiment's first tick) enables like DISABLED:
+                # the sensor checks then judge that sample in this same tick, without start-up grace.
+                if (st == _DISABLED or (st == _INIT and samples is not None and samples[slot.index].seq >= 0)) \
+                        and samples is not None:
                     slot.ctrl.start(samples[slot.index], t_s)
                     slot.safety.restart_control()
                     slot.gen += 1
