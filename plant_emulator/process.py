@@ -253,10 +253,13 @@ def _plant_kwargs(axes: Sequence[str], plant: Mapping[str, Any]) -> dict[str, An
 
 def spawn_udp(axes: Sequence[str], plant: Mapping[str, Any], options: Mapping[str, Any],
               sample_period_s: float) -> tuple[dict[str, Any], Callable[[], None]]:
-    """Start the UDP emulator for one ``emulator`` backend: (options that reach it, stop)."""
+    """Start the UDP emulator for one ``emulator`` backend: (options that reach it, stop).
+
+    Lockstep: the valve watchdog at 10 s (wall time; the client may pause). Real time: 500 ms, so a
+    client stalled that long (a loaded machine) sends the valve fail-safe and the loop faults the run."""
     lockstep = bool(options.get("lockstep", True))
     stack = contextlib.ExitStack()
-    proc = stack.enter_context(emulator_process(axes, lockstep=lockstep, watchdog_ms=10_000.0 if lockstep else 100.0,
+    proc = stack.enter_context(emulator_process(axes, lockstep=lockstep, watchdog_ms=10_000.0 if lockstep else 500.0,
                                                 **_plant_kwargs(axes, plant)))
     reach: dict[str, Any] = {"host": proc.host, "port": proc.port, "lockstep": lockstep}
     if lockstep:

@@ -23,6 +23,7 @@ from daemon.config import load_config
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
 from daemon.experiments import compare as C
+from daemon.experiments import observer_offline as OF
 from daemon.experiments import quasistatic as QS
 from daemon.experiments.session import ExperimentRefused, SineCurrent
 from daemon.loop.clock import LockstepClock
@@ -285,5 +286,50 @@ def test_compare_runs_in_real_time_against_the_emulator_process(cfg, started_emu
 def test_real_time_is_refused_where_the_backend_or_the_experiment_needs_lockstep(cfg):
     with pytest.raises(ExperimentRefused, match="--realtime: the 'embedded' backend runs in lockstep"):
         C.run_one(cfg, ControllerKind.PD, "embedded", realtime=True)
-    with pytest.raises(ExperimentRefused, match="--realtime: the quasi-static test's guard"):
-        QS.run(cfg, cfg.experiments.quasistatic, "emulator", quiet=True, realtime=True)
+    with pytest.raises(ExperimentRefused, match="--realtime: the sinusoid experiments read the live observer"):
+        OF.run(cfg, cfg.experiments.observer, "emulator", quiet=True, realtime=True)
+
+
+def test_quasistatic_runs_open_loop_in_real_time_from_the_telemetry_ring(cfg, started_emulators):
+    s = cfg.experiments.quasistatic.model_copy(update={"period_s": 2.0, "settle_s": 0.2})
+    r = QS.run(cfg, s, "emulator", quiet=True, realtime=True)
+    assert len(started_emulators) == 1 and started_emulators[0].proc.poll() is not None
+    sig = r.signals
+    assert r.guard is None and not r.has_truth
+    n = round(2.0 / cfg.sample_period_s)
+    assert sig.n == n and r.held_rows < 0.5 * n  # every deadline of the period; skipped ones held
+    t, i = sig["t"], sig["current"]
+    np.testing.assert_allclose(np.diff(t), cfg.sample_period_s)
+    # the loop's open-loop mode followed the preset reference (up to the loop's wake jitter)
+    amp_A = s.amplitude_mA * 1e-3
+    assert np.corrcoef(i, amp_A * np.sin(2 * np.pi * t / s.period_s))[0, 1] > 0.99
+    assert np.max(np.abs(i)) <= amp_A + 1e-12 and np.max(i) > 0.95 * amp_A and np.min(i) < -0.95 * amp_A
+    assert np.ptp(sig["x"]) > 1e-3  # and the axis moved with it
+    assert QS.analyse(r)["held_rows"] == r.held_rows
+
+
+def test_an_axis_enabled_on_its_first_sample_is_judged_in_that_tick(cfg):
+    """ENABLE before the first tick (a lockstep experiment's start): enabled on that sample, and the
+    sensor checks judge it in the same tick, with no start-up grace."""
+    b = hal.open_backend("embedded", list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
+    first = b.read()[0]
+    clock = LockstepClock(cfg.sample_period_s, sim_time_s=lambda: first.t_s)  # the plant's time
+    loop = ControlLoop(cfg, b, clock)
+    loop.post(Command(CommandKind.ENABLE))
+    loop.tick(clock.wait_next())
+    assert loop.t_s == 0.0 and loop.states() == (AxisState.ENABLED,) * len(cfg.axes)
+    assert all(c.enable for c in loop.commands)
+    loop.tick(clock.wait_next())
+    # each tick at the plant's time of the sample it read (the sample object now holds the next one)
+    assert loop.t_s == pytest.approx(cfg.sample_period_s, abs=1e-15) and first.t_s == loop.t_s + cfg.sample_period_s
+    b.close()
+
+    bad = _ReportsFault(list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
+    bad.open()
+    bad.fault = "valve spool jammed"
+    clock = LockstepClock(cfg.sample_period_s)
+    loop = ControlLoop(cfg, bad, clock)
+    loop.post(Command(CommandKind.ENABLE))
+    loop.tick(clock.wait_next())  # well inside the start-up time-out: no grace once enabling was asked for
+    assert loop.slots[0].state == AxisState.FAULT and not any(c.enable for c in loop.commands)
+    bad.close()

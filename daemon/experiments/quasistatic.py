@@ -40,7 +40,15 @@ import numpy as np
 from daemon.config import DaemonConfig, QuasistaticExperiment
 from daemon.experiments.friction_id import hysteresis_width_N, rms
 from daemon.experiments.offline import lowpass_derivative, lowpass_zero_phase
-from daemon.experiments.session import ExperimentRefused, Progress, SineCurrent, experiment_session, require_inside
+from daemon.experiments.session import (
+    ExperimentAborted,
+    ExperimentRefused,
+    Progress,
+    SineCurrent,
+    experiment_session,
+    require_inside,
+)
+from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
 from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
 
@@ -61,6 +69,7 @@ class QuasistaticRun:
     signals: Signals
     guard: str | None  # why the guard stopped the open-loop run, or None
     has_truth: bool
+    held_rows: int = 0  # real time: deadlines the loop skipped, filled by holding the row before
 
 
 def check_request(cfg: DaemonConfig, s: QuasistaticExperiment) -> None:
@@ -77,11 +86,6 @@ def check_request(cfg: DaemonConfig, s: QuasistaticExperiment) -> None:
                    f"+- max_excursion_m {s.max_excursion_m * 1e3:.1f} mm)")
 
 
-#: Why the quasi-static test needs lockstep (for now): its guard reads the sample before each tick.
-LOCKSTEP_ONLY = ("the quasi-static test's guard reads each sample before the tick that acts on it, "
-                 "which only a lockstep loop allows")
-
-
 def run(cfg: DaemonConfig, s: QuasistaticExperiment, hal_name: str, plant_set: Sequence[str] = (),
         quiet: bool = False, realtime: bool = False) -> QuasistaticRun:
     check_request(cfg, s)
@@ -91,43 +95,114 @@ def run(cfg: DaemonConfig, s: QuasistaticExperiment, hal_name: str, plant_set: S
     lim = axis.limits
     lo = max(s.start_m - s.max_excursion_m, lim.soft_min_m + s.guard_margin_m)
     hi = min(s.start_m + s.max_excursion_m, lim.soft_max_m - s.guard_margin_m)
-    a_h, a_r = axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2
     amp_A = s.amplitude_mA * 1e-3
     progress = Progress(f"quasistatic {s.axis}", n * dt, quiet)
     sig = Signals(COLUMNS, n)
-    guard = None
     with experiment_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=s.start_m,
-                            realtime=realtime, lockstep_only=LOCKSTEP_ONLY) as ses:
+                            realtime=realtime) as ses:
         ses.preflight()
         ses.approach(s.start_m, s.settle_s, progress)
-        truth = ses.truth
-        ax, slot = ses.control, ses.slot
-        d = sig.data
-        t0 = ses.next_t()
-        # The loop's open-loop mode: the axis's current is this preset reference's, the loop still
-        # supervises the sensors and the soft limits.
-        ses.post(Command(CommandKind.OPEN_LOOP, ses.index, SineCurrent(t0, amp_A, s.period_s)))
-        for _ in range(n):
-            x = ses.sample().position_m  # what the tick will read
+        held = 0
+        if ses.simulated:
+            guard = _run_lockstep(ses, sig, n, amp_A, s.period_s, lo, hi, progress)
+        else:
+            guard, held = _run_realtime(ses, sig, n, amp_A, s.period_s, lo, hi, progress)
+        has_truth = ses.truth is not None and ses.simulated
+    progress.done(guard or f"{sig.n} samples")
+    return QuasistaticRun(s, s.axis, hal_name, axis.mechanics.mass_kg, dt, sig, guard, has_truth, held)
+
+
+def _run_lockstep(ses, sig: Signals, n: int, amp_A: float, period_s: float, lo: float, hi: float,
+                  progress: Progress) -> str | None:
+    """Lockstep: tick by tick on this thread; the guard looks at each sample before the tick that acts on it."""
+    truth = ses.truth
+    ax, slot = ses.control, ses.slot
+    d = sig.data
+    guard = None
+    t0 = ses.next_t()
+    # The loop's open-loop mode: the axis's current is this preset reference's, the loop still
+    # supervises the sensors and the soft limits.
+    ses.post(Command(CommandKind.OPEN_LOOP, ses.index, SineCurrent(t0, amp_A, period_s)))
+    for _ in range(n):
+        x = ses.sample().position_m  # what the tick will read
+        if not lo <= x <= hi:
+            guard = (f"guard: the axis reached {x * 1e3:.2f} mm at t = {ses.next_t() - t0:.2f} s, outside the "
+                     f"allowed {lo * 1e3:.2f} .. {hi * 1e3:.2f} mm; open-loop test stopped, axis held")
+            break
+        k = sig.row()
+        if truth is not None:
+            d["true_x"][k], d["true_v"][k], d["true_a"][k], d["true_friction"][k], d["true_spool"][k] = truth()
+        ses.step()
+        t = ax.t_s - t0
+        d["t"][k], d["current"][k], d["x"][k] = t, ax.current_A, ax.position_m
+        d["p_head"][k], d["p_rod"][k] = slot.p_head_Pa, slot.p_rod_Pa
+        d["f_applied"][k] = ax.force_N  # eq. 1
+        progress(t, f"i {ax.current_A * 1e3:+6.3f} mA  x {ax.position_m * 1e3:7.2f} mm")
+    if guard is not None:
+        ses.hold_here()
+        ses.until(ses.next_t() + 0.5)
+    return guard
+
+
+#: Real time: the rows read from the telemetry ring (its field -> this record's column).
+_FROM_ROW = {"current": "current_A", "x": "position_m", "p_head": "p_head_Pa", "p_rod": "p_rod_Pa",
+             "f_applied": "force_N"}
+
+
+def _run_realtime(ses, sig: Signals, n: int, amp_A: float, period_s: float, lo: float, hi: float,
+                  progress: Progress) -> tuple[str | None, int]:
+    """Real time: the loop runs on its thread; the rows come from the telemetry ring, the guard looks at
+    them every 20 ms (the loop's soft-limit supervision stays the hard limit in between). Returns
+    (guard, held rows).
+
+    Rows are placed by their deadline index, so the record stays on the 1 ms grid the analysis
+    assumes; a deadline the loop skipped (late, under load) is filled by holding the row before it,
+    which is what the valve did (it held its command) and what the sensors last said."""
+    ring = ses.loop.telemetry
+    base = len(HEAD_FIELDS) + ses.index * len(AXIS_FIELDS)
+    cols = [(col, base + AXIS_FIELDS.index(fld)) for col, fld in _FROM_ROW.items()]
+    k_x = base + AXIS_FIELDS.index("position_m")
+    dt = ses.dt_s
+    t0 = ses.loop.t_s + ses.cfg.loop.target_apply_margin_s
+    cursor = ring.written
+    ses.command(CommandKind.OPEN_LOOP, ses.index, SineCurrent(t0, amp_A, period_s))
+    d = sig.data
+    guard, k0, held, done = None, None, 0, False
+    while guard is None and not done:
+        ses.until(ses.loop.t_s + 0.02)
+        rows, cursor, lost = ring.read(cursor)
+        if lost:
+            raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
+        for r in rows:
+            if r[1] < t0 - 0.5 * dt:
+                continue
+            if k0 is None:
+                k0 = int(r[0])
+            k = int(r[0]) - k0
+            if k >= n:
+                done = True
+                break
+            while sig.n < k:  # skipped deadlines: hold the row before
+                j = sig.row()
+                for col, _ in cols:
+                    d[col][j] = d[col][j - 1]
+                d["t"][j] = j * dt
+                held += 1
+            j = sig.row()
+            d["t"][j] = j * dt
+            for col, c in cols:
+                d[col][j] = r[c]
+            x = r[k_x]
             if not lo <= x <= hi:
-                guard = (f"guard: the axis reached {x * 1e3:.2f} mm at t = {ses.next_t() - t0:.2f} s, outside the "
+                guard = (f"guard: the axis reached {x * 1e3:.2f} mm at t = {j * dt:.2f} s, outside the "
                          f"allowed {lo * 1e3:.2f} .. {hi * 1e3:.2f} mm; open-loop test stopped, axis held")
                 break
-            k = sig.row()
-            if truth is not None:
-                d["true_x"][k], d["true_v"][k], d["true_a"][k], d["true_friction"][k], d["true_spool"][k] = truth()
-            ses.step()
-            t = ax.t_s - t0
-            d["t"][k], d["current"][k], d["x"][k] = t, ax.current_A, ax.position_m
-            d["p_head"][k], d["p_rod"][k] = slot.p_head_Pa, slot.p_rod_Pa
-            d["f_applied"][k] = ax.force_N  # eq. 1
-            progress(t, f"i {ax.current_A * 1e3:+6.3f} mA  x {ax.position_m * 1e3:7.2f} mm")
-        if guard is not None:
-            ses.hold_here()
-            ses.until(ses.next_t() + 0.5)
-        has_truth = truth is not None
-    progress.done(guard or f"{sig.n} samples")
-    return QuasistaticRun(s, s.axis, hal_name, axis.mechanics.mass_kg, dt, sig, guard, has_truth)
+        if sig.n:
+            progress(float(d["t"][sig.n - 1]), f"x {d['x'][sig.n - 1] * 1e3:7.2f} mm")
+    ses.hold_here()
+    if guard is not None:
+        ses.until(ses.loop.t_s + 0.5)
+    return guard, held
 
 
 # -- analysis -------------------------------------------------------------------------------------
@@ -253,6 +328,7 @@ def analyse(r: QuasistaticRun, der: dict[str, np.ndarray] | None = None) -> dict
         "duration_s": float(t[-1] - t[0]) if sig.n else 0.0,
         "guard": r.guard,
         "complete": r.guard is None,
+        "held_rows": r.held_rows,
         # eq. 34's i_th: one value for both directions (the mean); per direction beside it
         "threshold_current_A": mean_of("threshold_current_A"),
         "threshold_current_by_direction_A": per_sign("threshold_current_A"),

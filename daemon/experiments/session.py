@@ -89,6 +89,8 @@ class SineCurrent:
         self.t0_s, self.amplitude_A, self.omega_rad_s = t0_s, amplitude_A, 2.0 * math.pi / period_s
 
     def current_at(self, t_s: float) -> float:
+        if t_s < self.t0_s:
+            return 0.0  # handed over ahead of its start (real time): nothing before it
         return self.amplitude_A * math.sin(self.omega_rad_s * (t_s - self.t0_s))
 
 
