@@ -29,7 +29,7 @@ from daemon.experiments.session import ExperimentRefused, SineCurrent
 from daemon.loop.clock import LockstepClock
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.loop import ControlLoop
-from daemon.runtime.mailbox import Command, CommandKind
+from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.states import AxisState
 from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
 from hal import SensorSample, ValveCommand
@@ -204,6 +204,11 @@ def test_open_loop_mode_drives_a_preset_current_and_hands_back_a_hold(cfg):
     for _ in range(30):
         tick()
         assert loop.commands[0].current_A == pytest.approx(src.current_at(loop.t_s)) and loop.commands[0].enable
+    ctrl = loop.slots[0].ctrl
+    move = ApplyMove(0, (0,), (ctrl.plan(0.2, loop.t_s),), loop.t_s, ((0, loop.slots[0].gen),))
+    loop.post(move)
+    tick()
+    assert move.done and not move.ok and "open loop" in move.reason  # no reference to take over
     assert _command(loop, tick, CommandKind.OPEN_LOOP, 0, None).ok
     slot = loop.slots[0]
     assert slot.ctrl.open_loop is None and slot.state == AxisState.ENABLED

@@ -11,7 +11,7 @@ column); in real time from the telemetry ring (the columns the row carries; the 
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 

@@ -142,10 +142,12 @@ class Session:
         self.index = list(backend.axes).index(axis_name)
         self.simulated = bool(backend.lockstep)
         dt = cfg.sample_period_s
-        # Lockstep: the loop's time is the plant's (the time of the sample each tick reads).
-        first = backend.read()[0]
-        clock = (LockstepClock(dt, sim_time_s=lambda: first.t_s) if self.simulated
-                 else RealTimeClock(dt, cfg.loop.busy_wait_s))
+        if self.simulated:
+            # the loop's time is the plant's: the time of the sample each tick reads (updated in place)
+            first = backend.read()[0]
+            clock = LockstepClock(dt, sim_time_s=lambda: first.t_s)
+        else:
+            clock = RealTimeClock(dt, cfg.loop.busy_wait_s)
         self.loop = ControlLoop(cfg, backend, clock, kind=kind)
         self.clock = clock
         self.planner = Planner(self.loop)

@@ -203,7 +203,7 @@ class ControlLoop:
                 continue
             safety = slot.safety
             code = safety.check_sensors(s, t_s)
-            if not code and dev[slot.index]:  # the backend's fault channel (a stuck spool, supply lost)
+            if not code and dev[slot.index]:  # the backend's fault channel: a device's reason beside the samples
                 code = _HAL_DEVICE
                 safety.a = safety.b = 0.0
                 safety.detail = dev[slot.index]
@@ -308,6 +308,9 @@ class ControlLoop:
             if slots[idx].state not in (_ENABLED, _MOVING):
                 pm.finish(False, f"axis {slots[idx].name} is {AxisState(slots[idx].state).name}")
                 return
+            if slots[idx].ctrl.open_loop is not None:
+                pm.finish(False, f"axis {slots[idx].name} runs open loop: it follows no reference")
+                return
         t_end = t_s
         for idx, traj in zip(pm.axes, pm.trajectories):
             slot = slots[idx]
@@ -363,8 +366,7 @@ class ControlLoop:
             if kind == CommandKind.ENABLE:
                 # INIT with a sample in hand (a lockstep experiment's first tick) enables like DISABLED:
                 # the sensor checks then judge that sample in this same tick, without start-up grace.
-                if (st == _DISABLED or (st == _INIT and samples is not None and samples[slot.index].seq >= 0)) \
-                        and samples is not None:
+                if samples is not None and (st == _DISABLED or (st == _INIT and samples[slot.index].seq >= 0)):
                     slot.ctrl.start(samples[slot.index], t_s)
                     slot.safety.restart_control()
                     slot.gen += 1
