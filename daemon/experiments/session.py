@@ -151,7 +151,9 @@ class Session:
         self.loop = ControlLoop(cfg, backend, clock, kind=kind)
         self.clock = clock
         self.planner = Planner(self.loop)
-        self.truth_samples = tuple(backend.truth())
+        # Ground truth pairs with each tick's sample in lockstep; in real time the experiment reads the
+        # telemetry ring, which carries none (so nothing is subscribed for the tick to decode).
+        self.truth_samples = tuple(backend.truth()) if self.simulated else ()
         ts = self.truth_samples[self.index] if self.truth_samples else None
         self.truth = None if ts is None else (
             lambda: (ts.position_m, ts.velocity_m_per_s, ts.acceleration_m_per_s2, ts.friction_N, ts.spool))
@@ -212,8 +214,16 @@ class Session:
                 self.loop.post(Command(CommandKind.OPEN_LOOP, self.index, ConstantCurrent(open_loop_current_A)))
         self.step()
 
+    def _safe_now(self) -> None:
+        """Valves safe now: lockstep, from here; real time, by stopping the loop thread (its ``run()``
+        ends with the safe output), so no second thread talks to the backend."""
+        if self._thread is not None:
+            self.close()
+        else:
+            self.backend.safe()
+
     def _stopped_by(self, slot: AxisSlot) -> None:
-        self.backend.safe()
+        self._safe_now()
         msg = fault_message(slot.fault_code, slot.fault_a, slot.fault_b, slot.fault_detail)
         if self._starting:
             raise ExperimentRefused(f"axis {slot.name} is faulted ({msg}); clear the fault first")
@@ -312,7 +322,7 @@ class Session:
         s = samples[self.index] if samples is not None else slot.sample
         x = s.position_m if s is not None else slot.ctrl.position_m  # the newest measurement
         if not lim.soft_min_m <= x <= lim.soft_max_m:
-            self.backend.safe()
+            self._safe_now()
             raise ExperimentRefused(
                 f"axis {self.axis_name} stands at {x * 1e3:.2f} mm, outside its soft limits "
                 f"[{lim.soft_min_m * 1e3:.2f}, {lim.soft_max_m * 1e3:.2f}] mm; bring it inside before "
@@ -322,7 +332,7 @@ class Session:
                 self._stopped_by(other)
         known = self.backend.plant_faults()[self.index]
         if known:
-            self.backend.safe()
+            self._safe_now()
             raise ExperimentRefused(f"axis {self.axis_name} is faulted ({known}); clear the fault first")
 
     # -- moves -------------------------------------------------------------------------------------
