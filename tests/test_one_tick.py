@@ -338,3 +338,12 @@ def test_an_axis_enabled_on_its_first_sample_is_judged_in_that_tick(cfg):
     loop.tick(clock.wait_next())  # well inside the start-up time-out: no grace once enabling was asked for
     assert loop.slots[0].state == AxisState.FAULT and not any(c.enable for c in loop.commands)
     bad.close()
+
+
+def test_the_cli_takes_realtime_and_says_why_it_cannot(capsys):
+    from daemon.cli import main
+
+    assert main(["experiment", "compare", "--realtime", "--json"]) == 3
+    assert "--realtime: the 'embedded' backend runs in lockstep" in capsys.readouterr().err
+    assert main(["experiment", "observer-offline", "--hal", "emulator", "--realtime", "--no-out", "--quiet"]) == 3
+    assert "refused: --realtime: the sinusoid experiments read the live observer" in capsys.readouterr().err
