@@ -12,9 +12,18 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import hal
+
 from daemon.config import ConfigError, check_config, load_config
 from daemon.config_locate import locate_config
 from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
+
+
+def _plant_in_process(backend: str) -> bool:
+    try:
+        return hal.backend_class(backend).takes_plant_options
+    except hal.HalError:
+        return False  # Daemon.open() reports the unknown name
 
 
 def _print_config_error(exc: ConfigError) -> int:
@@ -65,7 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     source = str(located.path)
     log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
              period_s=cfg.sample_period_s, systemd=notifier.enabled)
-    if not cfg.hal.backend == "embedded":  # a lockstep in-process plant needs no real time
+    if not _plant_in_process(cfg.hal.backend):  # a lockstep in-process plant needs no real time
         from daemon.loop.rt import setup_helper_threads
 
         for item in setup_helper_threads(cfg.loop.helper_priority).items:
@@ -73,38 +82,40 @@ def cmd_run(args: argparse.Namespace) -> int:
                 "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
     daemon = Daemon(cfg, source=source)
     sock_path = Path(args.socket) if args.socket else default_socket_path(cfg)
-    try:
-        backend = daemon.create_backend()
-    except DaemonError as err:
-        log.error("start-up failed", error=str(err))
-        notifier.status(f"start-up failed: {err}")
-        return FAILED
-    # One daemon per machine name, HAL endpoint and control socket: locked before the HAL is opened
-    # or the socket bound, so a refused second instance touches neither (daemon/runtime/instance_lock.py).
+    # One daemon per machine name, HAL endpoint and control socket: locked once the backend is built
+    # and before it opens (Daemon.open's before_open) or the socket is bound, so a refused second
+    # instance touches neither (daemon/runtime/instance_lock.py).
     lock_dir = default_lock_dir(cfg.loop.lock_dir)
+    held: list[InstanceLock] = []
+
+    def take_lock(backend) -> None:
+        lock = InstanceLock.acquire(lock_dir, instance_keys(cfg.machine, backend.endpoint, sock_path), config=source)
+        held.append(lock)
+        log.info("instance lock", lock_dir=str(lock_dir), locks=lock.info["locks"], memory=stacks)
+
     try:
-        lock = InstanceLock.acquire(lock_dir, instance_keys(cfg.machine, getattr(backend, "endpoint", None), sock_path),
-                                    config=source)
-    except (InstanceLockError, OSError) as err:
-        log.error("start-up refused", error=str(err), lock_dir=str(lock_dir))
-        notifier.status(f"start-up refused: {err}")
-        return FAILED
-    log.info("instance lock", lock_dir=str(lock_dir), locks=lock.info["locks"], memory=stacks)
-    try:
-        return _run_locked(args, cfg, daemon, sock_path, steps, notifier, log)
+        return _run_locked(args, cfg, daemon, sock_path, steps, notifier, log, take_lock, lock_dir)
     finally:
-        lock.release()
+        for lock in held:
+            lock.release()
 
 
-def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, notifier, log) -> int:
+def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, notifier, log,
+                take_lock: Callable, lock_dir: Path) -> int:
     from daemon.runtime.control_socket import ControlServer
     from daemon.runtime.daemon import DaemonError
     from daemon.runtime.recorder import CsvRecorder
     from daemon.runtime.script import ScriptRunner
     from daemon.runtime.supervisor import Supervisor
 
+    from daemon.runtime.instance_lock import InstanceLockError
+
     try:
-        daemon.open()
+        daemon.open(before_open=take_lock)
+    except (InstanceLockError, OSError) as err:
+        log.error("start-up refused", error=str(err), lock_dir=str(lock_dir))
+        notifier.status(f"start-up refused: {err}")
+        return FAILED
     except DaemonError as err:
         log.error("start-up failed", error=str(err))
         notifier.status(f"start-up failed: {err}")

@@ -83,23 +83,26 @@ class Daemon:
         assert self.loop is not None
         return self.loop.telemetry
 
-    def create_backend(self) -> HalBackend:
-        """Build the HAL backend without opening it (no I/O): its ``endpoint`` is what the
-        instance lock must cover before anything is opened. Raises ``DaemonError``."""
+    def open(self, before_open: Callable[[HalBackend], object] | None = None) -> None:
+        """Open the HAL and build the loop (raises ``DaemonError`` with the reason).
+
+        ``before_open(backend)`` runs once the backend is built and before it touches its devices:
+        ``hydrotrack run`` takes its instance lock on the backend's ``endpoint`` there, so a refused
+        second daemon never opens the bus or the link (its error propagates as it is)."""
         cfg = self.cfg
         if self._backend is None:
-            try:
-                self._backend = hal.create(cfg.hal.backend, list(cfg.axes), cfg.hal.options, cfg.sample_period_s)
+            try:  # the one opener (hal.open_backend): it also starts an emulator the options ask for
+                self._backend = hal.open_backend(cfg.hal.backend, list(cfg.axes), cfg.hal.options,
+                                                 cfg.sample_period_s, before_open=before_open)
+            except hal.HalOpenError as err:
+                raise DaemonError(f"HAL backend {cfg.hal.backend!r} did not open: {err}") from None
             except hal.HalError as err:
                 raise DaemonError(f"HAL backend {cfg.hal.backend!r}: {err}") from None
-        return self._backend
-
-    def open(self) -> None:
-        """Open the HAL and build the loop (raises ``DaemonError`` with the reason)."""
-        cfg = self.cfg
-        b = self.create_backend()
+        b = self._backend
+        if before_open is not None and not b.is_open:
+            before_open(b)
         try:
-            b.open()
+            b.open()  # idempotent: an open backend stays as it is
         except hal.HalError as err:
             raise DaemonError(f"HAL backend {b.name!r} did not open: {err}") from None
         self.lockstep = bool(b.lockstep)
@@ -329,6 +332,7 @@ class Daemon:
                     self._post_stop(time.monotonic() + _REPLY_TIMEOUT_S)  # moving axes stop smoothly first
                 return self._run_command(Command(CommandKind.DISABLE, axis))
             if name == "reset":
+                self.loop.backend.reset_faults()  # the devices' own latched faults first (off the tick)
                 return self._run_command(Command(CommandKind.RESET, axis))
             if name == "controller":
                 kind = args.get("kind")  # case-sensitive, as on every face ("PD" is refused)
@@ -399,7 +403,7 @@ class Daemon:
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
-                                                     if isinstance(getattr(loop.backend, "counters", None), dict) else {})},
+                                                     if loop.backend.counters else {})},
             "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
         }
 
