@@ -51,8 +51,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
             return 2
         print(json.dumps(proposal, indent=2) if args.json else format_proposal(proposal))
         return 0
-    report = tune_report(cfg)
+    report = tune_report(cfg, certificate=not args.no_certificate)
     print(json.dumps(report, indent=2) if args.json else format_tune(report))
+    if args.plot is not None:
+        from daemon.tune_plots import MatplotlibMissing, loop_plots
+
+        try:
+            for path in loop_plots(cfg, args.plot):
+                print(f"wrote {path}", file=sys.stderr)
+        except MatplotlibMissing as exc:
+            print(f"hydrotrack tune --plot: {exc}", file=sys.stderr)
+            return 2
     return 0
 
 
@@ -65,7 +74,12 @@ def cmd_tune_search(args: argparse.Namespace) -> int:
     hal_name = args.hal or cfg.hal.backend
 
     def progress(c) -> None:
-        if not args.json:
+        if not args.json and not c.certified:
+            why = (f"pole |z| = {c.worst_radius:.4f} > 0.99" if c.lapless_ripple_m != c.lapless_ripple_m
+                   else f"limit cycle {c.lapless_ripple_m * 1e3:.3f} mm p-p with lap = play = 0")
+            print(f"  K1 {c.k1_mA_per_m:9.1f}  K2 {c.k2_mA_per_m_per_s:7.2f}  K3 {c.k3_mA_per_m_per_s2:6.3f}  "
+                  f"rejected, not certified: {why}", flush=True)
+        elif not args.json:
             flag = "" if c.settled else f"  (does not settle: {c.hold_ripple_m * 1e3:.3f} mm)"
             print(f"  K1 {c.k1_mA_per_m:9.1f}  K2 {c.k2_mA_per_m_per_s:7.2f}  K3 {c.k3_mA_per_m_per_s2:6.3f}  "
                   f"rms {c.rms_position_m * 1e3:8.4f} mm  lag {c.lag_s * 1e3:3.0f} ms{flag}", flush=True)
@@ -74,6 +88,11 @@ def cmd_tune_search(args: argparse.Namespace) -> int:
         print(f"searching {kind.value.upper()} gains on the compare move (HAL {hal_name}); "
               "K1 mA/m, K2 mA/(m/s), K3 mA/(m/s^2)")
     best, allc = search(cfg, kind, hal_name, args.plant_set, processes=args.processes, progress=progress)
+    if best.score == float("inf"):
+        n_rej = sum(not c.certified for c in allc)
+        print(f"no certified {kind.value.upper()} candidate that settles among {len(allc)} "
+              f"({n_rej} not certified): `hydrotrack tune` shows why", file=sys.stderr)
+        return 1
     result = {"kind": kind.value, "k1_mA_per_m": best.k1_mA_per_m, "k2_mA_per_m_per_s": best.k2_mA_per_m_per_s,
               "rms_position_m": best.rms_position_m, "lag_s": best.lag_s,
               "rms_velocity_m_per_s": best.rms_velocity_m_per_s, "evaluated": len(allc)}
@@ -111,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--from", dest="from_dir", type=Path, default=None, metavar="DIR",
                    help="propose i_th and the friction-observer gain from the quasistatic and convergence "
                         "summaries in DIR (written by `hydrotrack experiment ... --out DIR`)")
+    t.add_argument("--plot", type=Path, default=None, metavar="DIR",
+                   help="draw the open loop's Bode and Nyquist plots, margins marked, into DIR (matplotlib)")
+    t.add_argument("--no-certificate", action="store_true",
+                   help="leave out the stability certificate (linear loop model and lap-free hold run)")
     t.set_defaults(func=cmd_tune)
 
     for name, kind in (("tune-pd", "pd"), ("tune-afc", "afc")):

@@ -11,13 +11,68 @@ PAPER = {
 }
 
 
-def tune_report(cfg: DaemonConfig) -> dict[str, object]:
+def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, object]:
     out: dict[str, object] = {}
     for name, axis in cfg.axes.items():
         r = pole_report(axis, cfg.sample_period_s)
         r["design_inputs"] = axis.design.model_dump()
+        if certificate:
+            r["certificate"] = certificate_report(cfg, name)
         out[name] = r
     return out
+
+
+def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, object]:
+    """Both laws' certificates (``daemon.control.certificate``) with the gains in use, as plain data."""
+    from dataclasses import asdict
+
+    from daemon.control.certificate import DELAYS, RADIUS_LIMIT, SPEEDS_M_PER_S, certify
+    from daemon.control.controllers import ControllerKind
+    from daemon.control.gains import control_gains
+
+    out: dict[str, object] = {}
+    for kind in ControllerKind:
+        cert = certify(cfg, axis_name, control_gains(cfg.axes[axis_name], kind, cfg.sample_period_s))
+        rip = cert.ripple
+        out[kind.value] = {
+            "certified": cert.ok, "linear_ok": cert.linear_ok, "radius_limit": RADIUS_LIMIT,
+            "worst": asdict(cert.worst),
+            "by_speed_and_delay": [asdict(cert.summary(v, d)) for v in SPEEDS_M_PER_S for d in DELAYS],
+            "points": [asdict(r) for r in cert.rows],
+            "lapless_hold": None if rip is None else {
+                "position_pp_m": rip.position_pp_m, "position_pp_counts": rip.position_pp_counts,
+                "current_pp_A": rip.current_pp_A, "settled": rip.settled},
+            "skipped": list(cert.skipped),
+        }
+    return out
+
+
+def format_certificate(name: str, cert: dict[str, object]) -> list[str]:
+    lines = [f"axis {name}: stability certificate (linear loop model: no lap, no play, no saturation; "
+             "worst over soft limits and mid-stroke, both directions)"]
+    for kind, c in cert.items():
+        verdict = "CERTIFIED" if c["certified"] else "NOT CERTIFIED"
+        lines.append(f"  {kind.upper()}: {verdict} (every pole |z| <= {c['radius_limit']} at 0-2 samples of delay, "
+                     "and no limit cycle with lap = play = 0)")
+        lines.append(f"    {'|v| m/s':>8s} {'delay':>5s} {'worst |z|':>10s} {'at Hz':>6s} {'x m':>6s} "
+                     f"{'GM dB':>7s} {'PM deg':>7s}  {'p-level |z|':>11s}")
+        for r in c["by_speed_and_delay"]:
+            flag = "" if r["radius"] <= c["radius_limit"] else "  <-- unstable" if r["radius"] >= 1.0 else "  <-- no margin"
+            lvl = r["pressure_level_radius"]
+            lines.append(f"    {abs(r['velocity_m_per_s']):8.2f} {r['delay_samples']:5d} {r['radius']:10.4f} "
+                         f"{r['pole_Hz']:6.0f} {r['position_m']:6.3f} {r['gain_margin_dB']:7.1f} "
+                         f"{r['phase_margin_deg']:7.0f}  {'-' if lvl != lvl else format(lvl, '.4f'):>11s}{flag}")
+        h = c["lapless_hold"]
+        if h is not None:
+            lines.append(f"    lap = play = 0, step and hold: {h['position_pp_m'] * 1e3:.3f} mm "
+                         f"({h['position_pp_counts']:.0f} counts), {h['current_pp_A'] * 1e3:.2f} mA peak to peak "
+                         f"-> {'settles' if h['settled'] else 'LIMIT CYCLE'}")
+        for s in c["skipped"]:
+            lines.append(f"    skipped: {s}")
+    lines.append("    GM/PM: the smallest gain (either way) or phase change that puts the open loop through -1, over")
+    lines.append("    the three positions; p-level: the force-free pressure mode no loop moves (must be < 1)")
+    lines.append("")
+    return lines
 
 
 def _fmt(v: float | None, spec: str = ".4g") -> str:
@@ -58,6 +113,8 @@ def format_tune(report: dict[str, object]) -> str:
             if r[key]["note"]:
                 lines.append(f"  note ({key}): {r[key]['note']}")
         lines.append("")
+        if "certificate" in r:
+            lines += format_certificate(name, r["certificate"])
     return "\n".join(lines)
 
 

@@ -3,7 +3,11 @@
 The paper compares its acceleration-feedback controller against "a well-tuned PD"; on a plant that
 is not the paper's, only a PD found by the same honest search as the AFC makes the ratio mean
 anything. Objective: the lag-compensated RMS position error of eq. 33 (the paper's headline figure)
-on the very move ``experiment compare`` runs. A candidate is disqualified if it does not settle:
+on the very move ``experiment compare`` runs. A candidate is rejected before it is simulated unless
+the stability certificate passes (``daemon.control.certificate``: every pole of the linear loop model
+within |z| <= 0.99 at 0-2 samples of delay at every operating point, and no limit cycle in a
+step-and-hold with lap and play removed): the lap and play hide an unstable loop on the compare
+move. A certified candidate is disqualified if it does not settle:
 after the move the position must stay within ``settle_band_m`` of the target over the last
 ``settle_check_s`` of the record (a loop that limit-cycles or rings wins nothing).
 
@@ -44,10 +48,13 @@ class Candidate:
     lag_s: float
     settled: bool
     hold_ripple_m: float
+    certified: bool = True
+    worst_radius: float = math.nan  # the certificate's largest pole radius
+    lapless_ripple_m: float = math.nan  # the certificate's hold peak-to-peak with lap = play = 0
 
     @property
     def score(self) -> float:
-        return self.rms_position_m if self.settled else math.inf
+        return self.rms_position_m if self.settled and self.certified else math.inf
 
     @property
     def gains_mA(self) -> tuple[float, float, float]:
@@ -55,27 +62,54 @@ class Candidate:
 
 
 def _evaluate(args: tuple) -> Candidate:
+    """One candidate: the certificate first (when ``args`` carries the linearised plants), then the move."""
     from daemon.experiments.compare import run_one
 
-    cfg, kind, hal_name, plant_set, (k1, k2, k3), band_m, check_s = args
+    cfg, kind, hal_name, plant_set, (k1, k2, k3), band_m, check_s = args[:7]
+    plants = args[7] if len(args) > 7 else None
     axis = cfg.axes[cfg.experiments.compare.axis]
     g = replace(control_gains(axis, kind, cfg.sample_period_s), k1_A_per_m=k1 * 1e-3,
                 k2_A_per_m_per_s=k2 * 1e-3, k3_A_per_m_per_s2=k3 * 1e-3)
+    radius = lapless = math.nan
+    if plants is not None:
+        ok, radius, lapless = _certificate(cfg, plant_set, g, plants)
+        if not ok:  # rejected unsimulated
+            nan = math.nan
+            return Candidate(kind, k1, k2, k3, nan, nan, nan, False, nan, False, radius, lapless)
     run = run_one(cfg, kind, hal_name, plant_set, gains=g)
     rec, m = run.recording, run.metrics
     t, x = rec["t"], rec["x"]
     e = cfg.experiments.compare
     tail = t >= t[-1] - check_s
     ripple = float(np.max(np.abs(x[tail] - (e.start_m + e.distance_m))))
-    return Candidate(kind, k1, k2, k3, m.rms_position_m, m.rms_velocity_m_per_s, m.lag_s, ripple <= band_m, ripple)
+    return Candidate(kind, k1, k2, k3, m.rms_position_m, m.rms_velocity_m_per_s, m.lag_s, ripple <= band_m, ripple,
+                     True, radius, lapless)
+
+
+def _certificate(cfg: DaemonConfig, plant_set: Sequence[str], gains, plants) -> tuple[bool, float, float]:
+    """(certified, worst pole radius, lap- and play-free hold peak-to-peak or nan if not run)."""
+    from daemon.control.certificate import certify_linear
+    from daemon.control.limit_cycle import hold_ripple
+
+    name = cfg.experiments.compare.axis
+    cert = certify_linear(cfg.axes[name], gains, None, cfg.sample_period_s, with_margins=False, plants=plants)
+    if not cert.linear_ok:
+        return False, cert.worst.radius, math.nan
+    extra = list(cfg.hal.options.get("plant_set") or []) if cfg.hal.backend == "embedded" else []
+    r = hold_ripple(cfg, name, gains, extra + list(plant_set))
+    return r.settled, cert.worst.radius, r.position_pp_m
 
 
 def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str = "embedded", plant_set: Sequence[str] = (),
            settle_band_m: float = 0.25e-3, settle_check_s: float = 0.15, refine_steps: int = 3,
-           processes: int = 2, progress: Callable[[Candidate], None] | None = None
-           ) -> tuple[Candidate, list[Candidate]]:
-    """Return (best, every candidate evaluated, best first)."""
+           processes: int = 2, progress: Callable[[Candidate], None] | None = None,
+           certify: bool = True) -> tuple[Candidate, list[Candidate]]:
+    """Return (best, every candidate evaluated, best first). ``certify`` False: the old search (no
+    certificate; for comparison only: its optimum can be linearly unstable)."""
+    from daemon.control.certificate import linear_plants, plant_params_for
+
     ps = tuple(plant_set)
+    plants = linear_plants(cfg.axes[cfg.experiments.compare.axis], plant_params_for(cfg, ps)) if certify else None
     seen: dict[tuple[float, float, float], Candidate] = {}
     n_gains = 3 if kind is ControllerKind.AFC else 2
 
@@ -83,7 +117,7 @@ def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str = "embedded", 
         todo = list(dict.fromkeys(p for p in points if p not in seen))
         if not todo:
             return
-        args = [(cfg, kind, hal_name, ps, p, settle_band_m, settle_check_s) for p in todo]
+        args = [(cfg, kind, hal_name, ps, p, settle_band_m, settle_check_s, plants) for p in todo]
         if processes > 1:
             with mp.get_context("fork").Pool(processes) as pool:
                 res = pool.map(_evaluate, args)
