@@ -38,13 +38,15 @@ class HoldRipple:
 def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: Sequence[str] = (),
                 start_m: float | None = None, step_m: float = 2e-3, step_s: float = 0.1,
                 hold_s: float = 0.4, window_s: float = 0.2, max_counts: float = 2.0,
-                seed: int = 1) -> HoldRipple:
-    """Run the step-and-hold with lap = play = 0 and measure the hold's peak-to-peak."""
+                seed: int = 1, remove_deadband: bool = True) -> HoldRipple:
+    """Run the step-and-hold with lap = play = 0 and measure the hold's peak-to-peak.
+    (``remove_deadband`` False: the plant as configured, for comparison.)"""
     ax_cfg = cfg.axes[axis_name]
     if start_m is None:
         start_m = 0.5 * (ax_cfg.limits.soft_min_m + ax_cfg.limits.soft_max_m)
     dt = cfg.sample_period_s
-    opts = {"plant_set": list(plant_set) + list(NO_DEADBAND), "seed": seed, "initial_position_m": start_m}
+    extra = list(NO_DEADBAND) if remove_deadband else []
+    opts = {"plant_set": list(plant_set) + extra, "seed": seed, "initial_position_m": start_m}
     backend = hal.create("embedded", list(cfg.axes), opts, dt)
     backend.open()
     try:
