@@ -4,10 +4,10 @@ On the plant as calibrated today no gain set with K2 >= 0 passes: at 0.02 m/s mi
 mode is itself unstable (Stribeck slope of the friction, about -1.5 kN s/m with the bristle dynamics,
 against a flow-pressure coefficient that is almost zero at a small opening: zeta_h = -0.002), and
 through the valve, hold and velocity filter a PD's velocity feedback lags there by more than 180 deg
-at zero delay; the shipped PD is also at |z| = 1.014 at rest (87 Hz) at zero delay. The shipped AFC
-gains are unstable at every speed and delay (|z| 1.02-1.17) and limit-cycle at 2.5 mm with lap and
-play removed. These tests are strict xfails: they fail the suite the day a gain set or the plant
-recalibration (issue 14, item 1) makes them pass, so the mark has to go then.
+at zero delay; the shipped PD is also at |z| = 1.014 at rest (87 Hz) at zero delay, the AFC designed
+with the model at 1.02-1.04. The full certificates are strict xfails: they fail the suite the day a
+gain set or the plant recalibration (issue 14, item 1) makes them pass, so the mark has to go then.
+What holds today is tested plainly: both shipped laws certified at one and two samples of delay.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from daemon.config import load_config
 from daemon.control.certificate import certify
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
+from daemon.control.limit_cycle import hold_ripple
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 NOT_YET = pytest.mark.xfail(strict=True, reason="no gain set with K2 >= 0 is certifiable on the present plant "
@@ -42,11 +43,14 @@ def test_shipped_gains_are_certified(config, kind):
 
 
 @pytest.mark.parametrize("config", ["hydrotrack.toml", "hardware.example.toml"])
-def test_shipped_pd_is_certified_with_one_or_two_samples_of_delay(config):
-    """What does hold today: the shipped PD, at the real-time emulator's delay of one or two samples,
-    at every operating point, and without a limit cycle when lap and play are removed."""
+@pytest.mark.parametrize("kind", [ControllerKind.PD, ControllerKind.AFC])
+def test_shipped_gains_are_certified_with_one_or_two_samples_of_delay(config, kind):
+    """What does hold today: both shipped laws, at the real-time emulator's delay of one or two
+    samples, at every operating point, and no limit cycle with lap and play removed at 0-2 samples."""
     cfg = load_config(CONFIG / config)
     for name, axis in cfg.axes.items():
-        cert = certify(cfg, name, control_gains(axis, ControllerKind.PD, cfg.sample_period_s), delays=(1, 2),
-                       with_margins=False)
-        assert cert.ok, (name, cert.worst)
+        gains = control_gains(axis, kind, cfg.sample_period_s)
+        cert = certify(cfg, name, gains, delays=(1, 2), with_margins=False)
+        assert cert.ok, (name, cert.worst, cert.ripple)
+        for d in (1, 2):
+            assert hold_ripple(cfg, name, gains, delay_samples=d).settled, (name, d)

@@ -205,7 +205,9 @@ def test_margins_of_a_known_loop():
 def test_certificate_rejects_the_tune_pd_optimum_and_the_searched_afc(cfg):
     axis = cfg.axes["x"]
     pd_opt = replace(control_gains(axis, ControllerKind.PD, DT), k1_A_per_m=20.0)
-    afc = control_gains(axis, ControllerKind.AFC, DT)
+    # the tune-afc gains the config shipped before the certificate existed
+    afc = replace(control_gains(axis, ControllerKind.AFC, DT), k1_A_per_m=20.0, k2_A_per_m_per_s=0.020,
+                  k3_A_per_m_per_s2=0.1189e-3)
     for g in (pd_opt, afc):
         cert = certify(cfg, "x", g, with_margins=False)
         assert not cert.linear_ok and cert.worst.radius > 1.02

@@ -38,9 +38,10 @@ class HoldRipple:
 def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: Sequence[str] = (),
                 start_m: float | None = None, step_m: float = 2e-3, step_s: float = 0.1,
                 hold_s: float = 0.4, window_s: float = 0.2, max_counts: float = 2.0,
-                seed: int = 1, remove_deadband: bool = True) -> HoldRipple:
+                seed: int = 1, remove_deadband: bool = True, delay_samples: int = 0) -> HoldRipple:
     """Run the step-and-hold with lap = play = 0 and measure the hold's peak-to-peak.
-    (``remove_deadband`` False: the plant as configured, for comparison.)"""
+    (``remove_deadband`` False: the plant as configured, for comparison; ``delay_samples``: the
+    computed currents reach the valve that many samples late, as against the real-time emulator.)"""
     ax_cfg = cfg.axes[axis_name]
     if start_m is None:
         start_m = 0.5 * (ax_cfg.limits.soft_min_m + ax_cfg.limits.soft_max_m)
@@ -62,10 +63,13 @@ def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_se
         n_win = int(round(window_s / dt))
         xs: list[float] = []
         cur: list[float] = []
+        queue = [[0.0] * len(axes) for _ in range(delay_samples)]
         for k in range(n):
             ss = backend.read()
-            for a, s, c in zip(axes, ss, cmds):
-                c.current_A = a.step(s, s.t_s)
+            computed = [a.step(s, s.t_s) for a, s in zip(axes, ss)]
+            queue.append(computed)
+            for c, i in zip(cmds, queue.pop(0)):
+                c.current_A = i
                 c.enable = True
                 c.seq += 1
             if k >= n - n_win:
