@@ -126,25 +126,25 @@ def certify_linear(axis: AxisConfig, gains: ControlGains, plant_params, sample_p
     plant_list, skipped = plants if plants is not None else linear_plants(axis, plant_params, speeds_m_per_s)
     for plant in plant_list:
         x, v = plant.op.position_m, plant.op.velocity_m_per_s
-        if True:
-            for d in delays:
-                lm = loop_model(plant, gains, obs, axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2, d)
-                loop = [(w, f) for w, f in lm.modes() if not f]
-                level = [abs(w) for w, f in lm.modes() if f]
-                w = max(loop, key=lambda q: abs(q[0]))[0]
-                if with_margins:
-                    mg = margins(grid, lm.return_ratio(grid))
-                    gm, gmf, pm, pmf = mg.gain_margin_dB, mg.gain_crossing_Hz, mg.phase_margin_deg, mg.phase_crossing_Hz
-                else:
-                    gm = gmf = pm = pmf = math.nan
-                rows.append(PointResult(x, v, d, abs(w), abs(np.angle(w)) / (2 * math.pi * sample_period_s),
-                                        max(level) if level else math.nan, gm, gmf, pm, pmf))
+        for d in delays:
+            lm = loop_model(plant, gains, obs, axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2, d)
+            modes = lm.modes()  # one eigen-decomposition per loop
+            w = max((m for m, level in modes if not level), key=abs)
+            level = [abs(m) for m, is_level in modes if is_level]
+            if with_margins:
+                mg = margins(grid, lm.return_ratio(grid))
+                gm, gmf, pm, pmf = mg.gain_margin_dB, mg.gain_crossing_Hz, mg.phase_margin_deg, mg.phase_crossing_Hz
+            else:
+                gm = gmf = pm = pmf = math.nan
+            rows.append(PointResult(x, v, d, abs(w), abs(np.angle(w)) / (2 * math.pi * sample_period_s),
+                                    max(level) if level else math.nan, gm, gmf, pm, pmf))
     return Certificate(gains, tuple(rows), radius_limit, None, tuple(skipped))
 
 
 def certify(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: Sequence[str] = (),
             limit_cycle: bool = True, with_margins: bool = True, **kw) -> Certificate:
-    """The full certificate: the linear model, then (if that passes) the lap- and play-free run."""
+    """The full certificate: the linear model and the lap- and play-free run (both always made, so
+    ``hydrotrack tune`` shows both figures)."""
     from dataclasses import replace
 
     axis = cfg.axes[axis_name]
