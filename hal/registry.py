@@ -69,6 +69,28 @@ def backend_class(name: str) -> type[HalBackend]:
     return cls
 
 
+def in_process_plant() -> str:
+    """The name of a backend whose plant runs in this process (``takes_plant_options``): analysis
+    that must change the plant itself (the certificate's lap-free hold) asks for one by capability."""
+    for name in available():
+        try:
+            if backend_class(name).takes_plant_options:
+                return name
+        except HalConfigError:
+            continue
+    raise HalConfigError("no HAL backend runs its plant in this process (is plant_emulator installed?)")
+
+
+def plant_options(name: str, options: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The plant options a configured backend runs its plant with: its own options where the plant
+    is in process, the ``spawn`` options where it starts an emulator for the run, else none (a
+    machine, or an emulator started by someone else)."""
+    if backend_class(name).takes_plant_options:
+        return options
+    spawn = options.get("spawn")
+    return spawn if isinstance(spawn, Mapping) else {}
+
+
 def create(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
     """Construct (not open) the backend called ``name``."""
     return backend_class(name)(axes, options, sample_period_s)
