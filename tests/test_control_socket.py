@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from daemon.config import load_config
-from daemon.runtime.control_socket import MAX_REQUEST_BYTES, ControlServer, request
+from daemon.runtime.control_socket import MAX_REQUEST_BYTES, ControlServer, read_line, request
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -56,14 +56,7 @@ def _connect(path: Path, timeout_s: float = 2.0) -> socket.socket:
     return s
 
 
-def _read_line(s: socket.socket) -> bytes:
-    buf = b""
-    while not buf.endswith(b"\n"):
-        chunk = s.recv(65536)
-        if not chunk:
-            break
-        buf += chunk
-    return buf
+_read_line = read_line
 
 
 def _is_closed(s: socket.socket, timeout_s: float = 2.0) -> bool:

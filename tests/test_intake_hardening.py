@@ -25,7 +25,7 @@ from daemon.net.service import ZenohService
 from daemon.net.targets import TargetIntake, TargetValidator
 from daemon.runtime import requests
 from daemon.runtime.api import TargetRequest, TargetResult
-from daemon.runtime.control_socket import ControlServer, request
+from daemon.runtime.control_socket import ControlServer, read_line, request
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.mailbox import ApplyMove
 from daemon.runtime.states import AxisState
@@ -443,12 +443,7 @@ def test_deeply_nested_json_on_the_control_socket_gets_a_reply(cfg, tmp_path):
             s.settimeout(5.0)
             s.connect(str(path))
             s.sendall(b"[" * 60000 + b"\n")
-            buf = b""
-            while not buf.endswith(b"\n"):
-                chunk = s.recv(65536)
-                if not chunk:
-                    break
-                buf += chunk
+            buf = read_line(s)
         r = json.loads(buf)
         assert r["ok"] is False and r["code"] == "json" and str(MAX_DEPTH) in r["error"]
         assert request(path, {"cmd": "status"})["ok"]  # and the server still answers

@@ -306,6 +306,17 @@ def _someone_listens(path: Path) -> bool:
         return True
 
 
+def read_line(s: socket.socket) -> bytes:
+    """Bytes up to and including the first newline, or what came before the peer closed."""
+    buf = b""
+    while not buf.endswith(b"\n"):
+        chunk = s.recv(65536)
+        if not chunk:
+            break
+        buf += chunk
+    return buf
+
+
 def request(path: Path | str, obj: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
     """One request to a running daemon's control socket (raises OSError when none listens)."""
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
@@ -315,12 +326,7 @@ def request(path: Path | str, obj: dict[str, Any], timeout_s: float = 5.0) -> di
             s.sendall(json.dumps(obj).encode() + b"\n")
         except (BrokenPipeError, ConnectionResetError):
             pass  # refused (too many clients): its one-line reason may still be there to read
-        buf = b""
-        while not buf.endswith(b"\n"):
-            chunk = s.recv(65536)
-            if not chunk:
-                break
-            buf += chunk
+        buf = read_line(s)
     if not buf:
         raise ConnectionError(f"the daemon at {path} closed the connection without a reply")
     return json.loads(buf)

@@ -94,6 +94,17 @@ class DaemonProcess:
             raise DaemonProcessError(f"daemon did not exit within {timeout_s} s of SIGTERM") from None
 
 
+def stop_process(proc: subprocess.Popen, timeout_s: float) -> None:
+    """SIGTERM a child we started and wait ``timeout_s`` for it; SIGKILL it if it is still there."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+
+
 def run_args(config: Path | str, socket_path: Path | str, extra: Sequence[str] = (),
              python: str = sys.executable) -> list[str]:
     return [python, "-m", "daemon.cli", "run", "--config", str(config), "--socket", str(socket_path), *extra]
@@ -125,11 +136,5 @@ def daemon_process(config: Path | str, socket_path: Path | str, *, extra: Sequen
             dp.wait_log("ready", start_timeout_s)
         yield dp
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(stop_timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
+        stop_process(proc, stop_timeout_s)
         reader.join(2.0)

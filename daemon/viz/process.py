@@ -8,13 +8,14 @@ import contextlib
 import json
 import os
 import select
-import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from daemon.runtime.process import stop_process
 
 
 class VizProcessError(RuntimeError):
@@ -52,13 +53,7 @@ def viz_process(config: Path | str, connect: str, *, http_port: int = 0, foxglov
         info = _wait_listening(proc, start_timeout_s)
         yield VizProcess(proc, info["page"], info.get("foxglove"), bool(info.get("commands")))
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(stop_timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
+        stop_process(proc, stop_timeout_s)
         if proc.stdout is not None:
             proc.stdout.close()
 
