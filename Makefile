@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all test demo compare bench soak clean venv
+.PHONY: all test lint demo compare bench soak clean venv
 all: test
 
 # -c constraints.txt: the versions the tests ran against (also for the machine install, README).
@@ -13,13 +13,19 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt setuptools
-	$(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,plots,viz]'
+	$(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,plots,viz,dev]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
+
+# ruff (rules in pyproject.toml, [tool.ruff]) over the whole tree, then mypy over daemon/, hal/ and
+# plant_emulator/ ([tool.mypy]); either one's findings fail the target (docs/development.md).
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 # The main job: emulator, daemon and a stand-in vision computer as three processes (daemon/demo/run.py),
 # with the live view (hydrotrack viz) beside them: it prints the operator page and Foxglove URLs.
@@ -40,4 +46,4 @@ soak: $(STAMP)
 	$(BIN)/python -m bench soak --seconds 600
 
 clean:
-	rm -rf $(VENV) demo-out commissioning-out .pytest_cache .hypothesis
+	rm -rf $(VENV) demo-out commissioning-out .pytest_cache .hypothesis .mypy_cache .ruff_cache
