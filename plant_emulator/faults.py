@@ -181,6 +181,6 @@ class FaultState:
 
     def describe(self) -> dict[str, Any]:
         return {
-            "axes": {ax: f.describe() for ax, f in zip(self.axes, self.axis)},
+            "axes": {ax: f.describe() for ax, f in zip(self.axes, self.axis, strict=True)},
             "link": {"delay_ms": self.link.delay_ns / 1e6, "loss_fraction": self.link.loss_fraction},
         }

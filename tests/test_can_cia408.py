@@ -71,7 +71,10 @@ def test_master_control_words():
 def test_backend_drives_the_valve_states(inactive, state):
     with InProcessCan(["x"], lockstep=True) as rig:
         b = rig.backend(inactive_state=inactive)
-        valve = lambda: rig.call(lambda f: (f.valves[0].dsm.state.name, f.applied_A[0]))
+
+        def valve():
+            return rig.call(lambda f: (f.valves[0].dsm.state.name, f.applied_A[0]))
+
         assert valve()[0] == "INIT"  # nothing sent to the valve until the first write()
         b.write([ValveCommand("x", 0.010, enable=True)])
         name, current = valve()

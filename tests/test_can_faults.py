@@ -84,7 +84,7 @@ def test_emcy_from_the_valve_is_a_device_fault_at_the_next_read():
         s = _tick(b, _cmds(current=0.002), 0)  # the first tick after the EMCY was sent
         assert s[1].device_fault == "y valve (node 5): EMCY device hardware"
         assert not s[0].device_fault
-        for n in range(1, 11):
+        for n in range(1, 11):  # noqa: B007 - n is read after the loop: the SYNCs it took
             if _tick(b, _cmds(current=0.002), 0)[1].valve_failsafe:
                 break
         assert b.read()[1].valve_failsafe and n <= 10  # the status TPDO comes every 10th SYNC

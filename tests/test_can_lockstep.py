@@ -37,7 +37,7 @@ def test_can_lockstep_is_embedded_delayed_by_one_sample():
         c_pos, c_ph, c_t = [can_b.read()[0].position_counts], [can_b.read()[0].p_head_Pa], [can_b.read()[0].t_s]
         e_pos, e_ph = [emb.read()[0].position_counts], [emb.read()[0].p_head_Pa]
         delayed = [0.0, *currents[:-1]]  # what the embedded plant must get to match: one write later
-        for i, i_delayed in zip(currents, delayed):
+        for i, i_delayed in zip(currents, delayed, strict=True):
             can_b.write([ValveCommand("x", i)])
             s = can_b.read()[0]
             c_pos.append(s.position_counts)
@@ -54,7 +54,7 @@ def test_can_lockstep_is_embedded_delayed_by_one_sample():
     assert max(c_pos) - min(c_pos) > 20, "the move must be big enough to show a shift"
     assert c_pos == e_pos
     assert u_pos != c_pos and u_pos[:-1] == c_pos[1:]  # without the delay: one sample ahead
-    assert all(abs(a - b) <= 0.5 * pa_per_count + 1e-6 for a, b in zip(c_ph, e_ph))
+    assert all(abs(a - b) <= 0.5 * pa_per_count + 1e-6 for a, b in zip(c_ph, e_ph, strict=True))
     # simulated time: one period per write, from 0
     assert all(math.isclose(t, k * 1e-3, abs_tol=1e-12) for k, t in enumerate(c_t))
 

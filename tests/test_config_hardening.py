@@ -20,8 +20,17 @@ from hypothesis import strategies as st
 
 import hal
 from daemon.cli import main
-from daemon.config import (AxisConfig, ConfigError, DaemonConfig, LoopConfig, check_config, default_config_path,
-                           load_config, parse_config, validate_hal)
+from daemon.config import (
+    AxisConfig,
+    ConfigError,
+    DaemonConfig,
+    LoopConfig,
+    check_config,
+    default_config_path,
+    load_config,
+    parse_config,
+    validate_hal,
+)
 from daemon.net.config import TargetPolicy
 from daemon.runtime.api import TargetRequest
 from daemon.runtime.daemon import Daemon, DaemonError

@@ -20,7 +20,7 @@ def test_unknown_backend_names_the_alternatives():
 def test_a_name_cannot_be_taken_twice():
     class A(hal.HalBackend):
         name = "dup-test"
-        open = read = write = safe = close = calibration = lambda *a: None  # noqa: E731
+        open = read = write = safe = close = calibration = lambda *a: None
 
     class B(A):
         pass

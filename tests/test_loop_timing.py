@@ -203,7 +203,7 @@ def test_realtime_clock_mean_period_and_skip_after_stall_on_the_real_clock():
         c.end_compute()
     # Absolute deadlines: every wake is at or after deadline k (never early), and typically close to
     # it (median, robust to the multi-ms stalls of a loaded VM). Timing figures belong in bench.
-    lateness = sorted(w - k * period_s for w, k in zip(wakes, ks))
+    lateness = sorted(w - k * period_s for w, k in zip(wakes, ks, strict=True))
     assert lateness[0] >= -1e-6
     assert lateness[len(lateness) // 2] < period_s
     # Stall inside a tick until 5.2 ms past its deadline: deadlines k+1..k+5 are lost.

@@ -84,7 +84,7 @@ def test_every_bad_payload_is_refused_over_zenoh_and_never_submitted(rig):
     # the same payloads as puts: answered on the events key, never submitted
     time.sleep(1.1)  # network rejection events are rate-limited (20/s): let the bucket refill
     n_events = len(events)
-    for i, (payload, code, _words) in enumerate(BAD[:12]):
+    for payload, code, _words in BAD[:12]:
         c.put(svc.keys.targets, _payload(payload) if code != "oversize" else b"x" * 600)
     assert wait_until(lambda: len([e for e in events[n_events:] if e["kind"] == "rejected"]) >= 12)
     rej = [e for e in events[n_events:] if e["kind"] == "rejected"]

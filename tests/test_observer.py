@@ -16,8 +16,8 @@ DT = 1e-3
 
 
 def params(**kw):
-    base = dict(mass_kg=M, velocity_gain_rad_s=400.0, friction_gain=20000.0, friction_exponent=1.5,
-                threshold_velocity_m_per_s=0.02, sample_period_s=DT)
+    base = {"mass_kg": M, "velocity_gain_rad_s": 400.0, "friction_gain": 20000.0, "friction_exponent": 1.5,
+            "threshold_velocity_m_per_s": 0.02, "sample_period_s": DT}
     base.update(kw)
     return ObserverParams(**base)
 
@@ -106,7 +106,7 @@ def test_convergence_rate_matches_eq_12():
     true_a = 200.0
     t_reset = 2.05  # just after a velocity reversal: a whole half-period of motion ahead
     speeds, errors = [], []
-    for k, t, xq, v, a, f_a in sinusoid(amplitude_m=0.04, period_s=1.0, coulomb_N=true_a, seconds=2.5):
+    for k, t, xq, _v, _a, f_a in sinusoid(amplitude_m=0.04, period_s=1.0, coulomb_N=true_a, seconds=2.5):
         if abs(t - t_reset) < DT / 2:
             obs.set_friction_estimate(0.0)
         obs.update(xq, f_a, t, k)

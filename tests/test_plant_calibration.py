@@ -132,7 +132,7 @@ def test_p_controller_lags_and_dwells_at_reversals(params):
     vd = np.gradient(xd, 1e-3)
     dwell = np.count_nonzero(np.abs(v) < 1e-3) / 4  # four reversals in 4 s
     dwell_ideal = np.count_nonzero(np.abs(vd) < 1e-3) / 4
-    lags = list(range(0, 80))
+    lags = list(range(80))
     rms = [np.sqrt(np.mean((x[80:] - xd[80 - L:len(xd) - L]) ** 2)) for L in lags]
     lag_ms = lags[int(np.argmin(rms))]
     print(f"P 10 A/m on 0.5 Hz, 20 mm: lag {lag_ms} ms, dwell at reversals {dwell:.0f} ms "

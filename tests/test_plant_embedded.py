@@ -47,7 +47,7 @@ def test_samples_carry_raw_and_si_consistently():
     with _backend(initial_position_m={"shoulder": 0.1, "elbow": 0.2}) as b:
         for _ in range(20):
             b.write([ValveCommand("shoulder", 0.005), ValveCommand("elbow", 0.0)])
-        for s, plant in zip(b.read(), b.plants):
+        for s, plant in zip(b.read(), b.plants, strict=True):
             cal = b.calibration(s.axis)
             assert cal is plant.calibration
             assert s.position_counts == cal.position_counts(plant.position_m)

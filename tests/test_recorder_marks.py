@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import csv
 
-import hal
 import pytest
 
+import hal
 from daemon.config import load_config
 from daemon.loop.clock import RealTimeClock
 from daemon.runtime.loop import ControlLoop

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mcap")
-from mcap.reader import make_reader  # noqa: E402
+from mcap.reader import make_reader
 
 from daemon.cli import main
 from daemon.recording import channels as C
 from daemon.recording.reader import load, mcap_summary
-from tests.net_support import RingWriter, row_value  # noqa: E402
+from tests.net_support import RingWriter, row_value
 
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[1]
@@ -148,9 +148,7 @@ def test_run_refuses_a_record_suffix_it_cannot_name(tmp_path):
 @pytest.fixture
 def net_daemon():
     from daemon.net.service import ZenohService
-    from tests.net_support import FakeHandle, free_port
-
-    from tests.net_support import make_cfg
+    from tests.net_support import FakeHandle, free_port, make_cfg
 
     port = free_port()
     h = FakeHandle(machine="testline")

@@ -196,7 +196,7 @@ def test_sensor_and_device_faults_latch_and_output_is_safe_in_the_same_tick(cfg,
 
     b.on_read = corrupt
     n_before = len(b.written)
-    for k in range(40):
+    for _ in range(40):
         ticks(d, 1)
         if d.loop.slots[0].state == AxisState.FAULT:
             break

@@ -216,7 +216,6 @@ def test_frozen_position_sensor_faults_before_the_rod_runs_away(rig, axis, sign,
     if phase == "rest":
         t_inject = rig.fault("stuck", axis)
         time.sleep(0.03)
-        t_cmd = time.monotonic()
         r = d.request("move", id=tid, positions_m={axis: START_M + sign * STEP_M})
         assert r["ok"], r
     else:

@@ -14,7 +14,7 @@ import json
 import pytest
 
 pytest.importorskip("foxglove")
-websockets = pytest.importorskip("websockets")
+pytest.importorskip("websockets")
 
 from daemon.net.client import DaemonClient
 from daemon.net.service import ZenohService
@@ -22,7 +22,7 @@ from daemon.recording import channels as C
 from daemon.viz.foxglove_bridge import FoxgloveBridge
 from daemon.viz.source import ZenohSource
 from tests.foxglove_client import foxglove_collect
-from tests.net_support import FakeHandle, RingWriter, make_cfg, row_value  # noqa: E402
+from tests.net_support import FakeHandle, RingWriter, make_cfg, row_value
 
 pytestmark = pytest.mark.timeout(60)
 def test_foxglove_client_gets_every_row_complete_and_in_order():

@@ -12,6 +12,7 @@ The screenshot goes to the test's directory, and to ``$HYDROTRACK_SCREENSHOT`` w
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -32,7 +33,7 @@ from daemon.net.client import DaemonClient
 from daemon.runtime.process import daemon_process
 from daemon.viz.process import viz_process
 from plant_emulator.control_channel import request as emu_request
-from tests.cdp import chromium_page, chromium_path  # noqa: E402
+from tests.cdp import chromium_page, chromium_path
 
 pytestmark = [pytest.mark.timeout(180),
               pytest.mark.skipif(chromium_path() is None,
@@ -152,8 +153,8 @@ def test_foxglove_of_the_viz_process_gets_every_tick_of_the_running_daemon(live_
         assert len(rows) >= want and rows == list(range(rows[0], rows[0] + len(rows))), f"{topic}: a sample is missing"
         # the tick index (deadline k) is consecutive too, but for deadlines the loop itself skipped
         ticks = [m["tick"] for _, m in got[topic]]
-        jumps = sum(b - a - 1 for a, b in zip(ticks, ticks[1:]))
-        assert all(b > a for a, b in zip(ticks, ticks[1:])) and jumps <= st["loop"]["skipped_deadlines"] - skipped0
+        jumps = sum(b - a - 1 for a, b in itertools.pairwise(ticks))
+        assert all(b > a for a, b in itertools.pairwise(ticks)) and jumps <= st["loop"]["skipped_deadlines"] - skipped0
         t_ns, m = got[topic][-1]
         assert t_ns == anchor["loop_start_utc_ns"] + round(m["t_s"] * 1e9)  # the timeline is UTC
         assert abs(t_ns - time.time_ns()) < 120e9  # UTC of now, not loop time from 1970 (a stalled test reads late)

@@ -10,13 +10,15 @@ import json
 import numpy as np
 import pytest
 
-aiohttp = pytest.importorskip("aiohttp")
+pytest.importorskip("aiohttp")
+
+import aiohttp
 
 from daemon.net.keys import KeySpace
 from daemon.net.telemetry_codec import decode_batch, encode_batch
 from daemon.recording import channels as C
 from daemon.viz.hub import Hub
-from daemon.viz.web import WebServer  # noqa: E402
+from daemon.viz.web import WebServer
 
 pytestmark = pytest.mark.timeout(30)
 TOKEN = "0123456789abcdef-token"

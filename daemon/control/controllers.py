@@ -18,7 +18,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 
-class ControllerKind(str, Enum):
+# (str, Enum), not StrEnum: StrEnum would change str(kind) from 'ControllerKind.PD' to 'pd' in
+# every message and file that prints one.
+class ControllerKind(str, Enum):  # noqa: UP042 - see above
     PD = "pd"
     AFC = "afc"
 

@@ -72,9 +72,9 @@ def control_gains(axis: AxisConfig, kind: ControllerKind, sample_period_s: float
     """The gains the loop runs: the config's where given, else the design's."""
     dg = design(axis, sample_period_s)
     c = axis.controller
-    common = dict(threshold_current_A=c.threshold_current_mA * MA,
-                  deadband_error_band_m=c.deadband_error_band_m,
-                  current_limit_A=axis.valve.rated_current_mA * MA)
+    common = {"threshold_current_A": c.threshold_current_mA * MA,
+              "deadband_error_band_m": c.deadband_error_band_m,
+              "current_limit_A": axis.valve.rated_current_mA * MA}
     if kind is ControllerKind.PD:
         return ControlGains(kind, axis.pd.k1_mA_per_m * MA, axis.pd.k2_mA_per_m_per_s * MA, 0.0, **common)
     a = axis.afc

@@ -12,11 +12,10 @@ state (never the measured one, so the reference stays continuous) to the new tar
 from __future__ import annotations
 
 import copy
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
-from dataclasses import dataclass
 
 #: Peak |v| of a rest-to-rest quintic is PEAK_VELOCITY_FACTOR * D / T.
 PEAK_VELOCITY_FACTOR = 1.875

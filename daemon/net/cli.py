@@ -257,7 +257,7 @@ def cmd_target(args) -> int:
                   file=sys.stderr)
             return USAGE
         tid = args.id or f"cli-{os.getpid()}-{time.time_ns() % 10**12}"
-        target: dict = {"id": tid, **{f"{a}_m": v for a, v in zip(axes, args.positions_m)}}
+        target: dict = {"id": tid, **{f"{a}_m": v for a, v in zip(axes, args.positions_m, strict=True)}}
         if args.move_time_s is not None:
             target["move_time_s"] = args.move_time_s
         if args.max_velocity_m_per_s is not None:

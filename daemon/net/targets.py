@@ -267,7 +267,7 @@ class IntakeCounters:
 
     def __post_init__(self) -> None:
         if self.rejected is None:
-            self.rejected = {c: 0 for c in CODES}
+            self.rejected = dict.fromkeys(CODES, 0)
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "submitted": self.submitted, "accepted": self.accepted,

@@ -187,7 +187,8 @@ class AxisMessages:
         except (TypeError, ValueError):
             pass
         d = {"tick": int(tick), "row": int(row), "t_s": float(t_s)}
-        for f, v in zip(self.fields, values):
+        # not strict: a row whose length does not match (the fast path's TypeError) keeps what it has
+        for f, v in zip(self.fields, values, strict=False):
             d[f] = float(v) if math.isfinite(v) else None
         d["error_m"] = float(err) if math.isfinite(err) else None
         d["state"], d["state_name"] = int(state), state_name(state)
@@ -198,7 +199,7 @@ class AxisMessages:
         message per row."""
         out = []
         vals = values.tolist()
-        for i, (k, t, row) in enumerate(zip(ticks.tolist(), t_s.tolist(), vals)):
+        for i, (k, t, row) in enumerate(zip(ticks.tolist(), t_s.tolist(), vals, strict=True)):
             out.append(self.encode(int(k), first_row + i, t, row[:-1], row[-1]))
         return out
 

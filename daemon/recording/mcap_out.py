@@ -83,7 +83,7 @@ class McapSink:
         ch = self.axis_channel[axis]
         msgs = self.messages.encode_block(ticks, t_s, values, first_row)
         base = self.anchor.utc_ns if self.anchor is not None else 0
-        for t, m in zip(t_s.tolist(), msgs):
+        for t, m in zip(t_s.tolist(), msgs, strict=True):
             self.add_message(ch, base + round(t * 1e9), m)
         self.counts[C.axis_topic(axis)] += len(msgs)
 

@@ -19,7 +19,7 @@ def plot_run(data: RecordingData, path: Path, targets: list[dict] | None = None,
     axes = list(data.axes)
     fig, axs = plt.subplots(len(axes) + 1, 1, figsize=(12, 3 * (len(axes) + 1)), sharex=True, squeeze=False)
     axs = axs[:, 0]
-    for ax, a in zip(axs[:-1], axes):
+    for ax, a in zip(axs[:-1], axes, strict=True):
         d = data.axes[a]
         ax.plot(d["t_s"], d["desired_position_m"] * 1e3, "k--", lw=0.8, label="desired")
         ax.plot(d["t_s"], d["position_m"] * 1e3, lw=0.9, label="measured")

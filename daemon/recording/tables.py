@@ -37,7 +37,7 @@ def write_axis_csv(path: Path, axis: str, units: Mapping[str, str], data: Mappin
         w = csv.writer(f)
         w.writerow(["tick", "t_s", *(C.csv_column(axis, fields[n]) for n in names)])
         cols = [data[n] for n in names]
-        for k, tt, *row in zip(ticks.tolist(), t.tolist(), *cols):
+        for k, tt, *row in zip(ticks.tolist(), t.tolist(), *cols, strict=True):
             w.writerow([k, f"{tt:.9g}", *(f"{v:.9g}" for v in row)])
     return path
 
@@ -64,9 +64,9 @@ def write_axis_mcap(path: Path, axis: str, units: Mapping[str, str], data: Mappi
     # MCAP time is unsigned: a record whose time starts before 0 (a lead-in) is shifted to start at 0
     finite = t[np.isfinite(t)]
     shift_s = -min(0.0, float(finite.min())) if finite.size else 0.0
-    for i, (k, tt) in enumerate(zip(ticks.tolist(), t.tolist())):
+    for i, (k, tt) in enumerate(zip(ticks.tolist(), t.tolist(), strict=True)):
         msg: dict = {"tick": k, "row": i, "t_s": tt}
-        for key, col in zip(keys, cols):
+        for key, col in zip(keys, cols, strict=True):
             v = col[i]
             msg[key] = v if math.isfinite(v) else None
         if has_err and msg["desired_position_m"] is not None and msg["position_m"] is not None:

@@ -29,8 +29,6 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import hal
-from hal import HalBackend
-
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
 from daemon.loop.clock import LockstepClock, RealTimeClock
@@ -41,6 +39,7 @@ from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind, Reply
 from daemon.runtime.planner import Planner
 from daemon.runtime.states import AxisState, machine_state
+from hal import HalBackend
 
 _REPLY_TIMEOUT_S = 1.0
 _PLAN_ATTEMPTS = 4
@@ -121,7 +120,7 @@ class Daemon:
             ready.set()
             try:
                 self.loop.run(until_s)
-            except BaseException as exc:  # noqa: BLE001 - reported by the supervisor, which exits non-zero
+            except BaseException as exc:  # re-raised; the supervisor reports it and exits non-zero
                 self._loop_error = exc
                 raise
 

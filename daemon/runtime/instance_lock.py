@@ -90,7 +90,7 @@ class InstanceLock:
         d.mkdir(parents=True, exist_ok=True, mode=0o750)
         keys = list(keys)
         info = {"pid": os.getpid(), "config": config, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "started_unix_s": round(time.time(), 3), "locks": {k: v for k, v in keys}}
+                "started_unix_s": round(time.time(), 3), "locks": dict(keys)}
         lock = cls(d, [], info)
         try:
             for kind, value in keys:

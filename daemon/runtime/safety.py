@@ -91,12 +91,11 @@ The tick cost is a few dozen float operations and no allocation.
 
 from __future__ import annotations
 
-from hal import AxisCalibration, SensorSample
-
 from daemon.config import AxisConfig
 from daemon.control.axis import AxisControl
 from daemon.runtime import faults as F
 from daemon.runtime.faults import FaultCode
+from hal import AxisCalibration, SensorSample
 
 _NONE = int(FaultCode.NONE)
 _STALE = int(FaultCode.SENSOR_STALE)

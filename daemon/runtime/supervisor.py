@@ -67,7 +67,7 @@ class Supervisor:
         for cb in self.d.listeners:
             try:
                 cb(ev)
-            except Exception:  # noqa: BLE001 - a listener's bug must not stop the supervisor
+            except Exception:  # logged: a listener's bug must not stop the supervisor
                 log.exception("event listener failed", listener=repr(cb))
 
     def _tick_events(self) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,8 +63,6 @@ def cmd_viz(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     from daemon.net.client import DaemonClient
     from daemon.net.session import NetError
-
-    import time
 
     deadline = time.monotonic() + max(0.0, args.wait_s)
     while True:  # started beside the daemon (a unit, make demo), it may come up first: keep trying a while

@@ -44,7 +44,7 @@ class FoxgloveBridge:
         self.server = fg.start_server(name=name, host=host, port=port, context=self.context)
         self.port = self.server.port
         self.host = host
-        self.rows = {a: 0 for a in self.axes}
+        self.rows = dict.fromkeys(self.axes, 0)
         self._faults_key: str | None = None
         self._utc0 = 0
 
@@ -60,7 +60,7 @@ class FoxgloveBridge:
             return
         t_s = b.t_s
         msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64), b.first_row)
-        for t, m in zip(t_s.tolist(), msgs):
+        for t, m in zip(t_s.tolist(), msgs, strict=True):
             ch.log(m, log_time=utc0 + round(t * 1e9))
         self.rows[axis] += len(msgs)
 

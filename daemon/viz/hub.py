@@ -29,7 +29,7 @@ class Hub:
         self.period_s = 1.0 / rate_hz
         self._lock = threading.Lock()
         self._pending: dict[str, list] = {a: [] for a in self.axes}  # decimated rows since the last frame
-        self._next_t: dict[str, float] = {a: -1.0 for a in self.axes}
+        self._next_t: dict[str, float] = dict.fromkeys(self.axes, -1.0)
         self._stream: dict[str, int] = {}
         self.latest: dict[str, dict] = {}
         self.status: dict = {}

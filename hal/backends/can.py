@@ -56,11 +56,11 @@ import can
 import hal
 from hal.calibration import AxisCalibration
 from hal.canopen import cia408, pdo, startup
-from hal.canopen.reconfigure import Reconfigure, start_frame
 from hal.canopen import options as canopts
 from hal.canopen import protocol as P
 from hal.canopen.cia408 import ValveState
 from hal.canopen.options import CanConfig, DeviceSpec
+from hal.canopen.reconfigure import Reconfigure, start_frame
 from hal.canopen.sdo import PumpedSdoClient
 from hal.canopen.supervision import DeviceWatch
 from hal.errors import HalConfigError, HalLinkError, HalOpenError

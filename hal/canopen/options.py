@@ -286,7 +286,7 @@ def _check_ids(o: CanOptions, devices: Sequence[DeviceSpec]) -> None:
             raise _bad(where, f"node id {d.node_id} already used by {nodes[d.node_id]}")
         nodes[d.node_id] = where
     cobs: dict[int, str] = {P.NMT_COB_ID: "NMT", P.SYNC_COB_ID: "SYNC"}
-    for nid, where in nodes.items():
+    for nid in nodes:
         for base, what in ((P.EMCY_BASE, "EMCY"), (P.SDO_TX_BASE, "SDO"), (P.SDO_RX_BASE, "SDO"),
                            (P.HEARTBEAT_BASE, "heartbeat")):
             cobs[base + nid] = f"{what} of node {nid}"

@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 
 from hal.canopen import protocol as P
 from hal.canopen.sdo import ABORT_READ_ONLY, SdoAbortedError
-from hal.canopen.startup import EXPECT, READ, SET, WRITE, SdoStep, _MISSING
+from hal.canopen.startup import _MISSING, READ, SET, WRITE, SdoStep
 
 _ABORT = struct.Struct("<BHBI")
 _HEAD = struct.Struct("<BHB")

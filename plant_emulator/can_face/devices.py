@@ -33,7 +33,7 @@ VALVE_EDS = CONFIG_DIR / "cia408_valve.eds"
 POSITION_EDS = CONFIG_DIR / "cia406_position.eds"
 PRESSURE_EDS = CONFIG_DIR / "cia404_pressure.eds"
 
-_UNIT_PA = {code: pa for code, pa in PRESSURE_UNITS.values()}
+_UNIT_PA = dict(PRESSURE_UNITS.values())
 
 
 class _SensorMixin:
@@ -110,7 +110,7 @@ class ValveNode(EmulatedNode):
             return
         values = cfg.struct.unpack_from(data)
         cw = sp = None
-        for key, v in zip(cfg.keys, values):
+        for key, v in zip(cfg.keys, values, strict=True):
             if key == (0x6040, 0):
                 cw = v
             elif key == (0x6300, 1):

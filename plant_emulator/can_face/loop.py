@@ -74,7 +74,7 @@ class FaceThread:
     def _main(self) -> None:
         try:
             serve(self.face, self.port, lambda: self._run, between=self._do_calls)
-        except BaseException as err:  # surfaced by stop()/call()
+        except BaseException as err:  # noqa: BLE001 - kept for stop()/call(), which re-raise it
             self.error = err
 
     def _do_calls(self) -> None:
@@ -85,7 +85,7 @@ class FaceThread:
                 return
             try:
                 box.append(fn(self.face))
-            except BaseException as err:
+            except BaseException as err:  # noqa: BLE001 - handed to call(), which re-raises it
                 box.append(err)
             done.set()
 

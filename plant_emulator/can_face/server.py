@@ -33,10 +33,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal import wire
-from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.can_face.face import CAN_KINDS, KINDS, ROLES, CanFace
 from plant_emulator.can_face.loop import serve
 from plant_emulator.can_face.transport import PythonCanPort, SocketcandServer
+from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.faults import FaultError
 from plant_emulator.params import load_plant_params_or_report
 
