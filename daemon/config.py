@@ -88,7 +88,8 @@ class Limits(_Strict):
 class Valve(_Strict):
     # Servo valves are rated in tens of mA, proportional valves up to a few A; 1 A is the
     # CiA 408 backend's own bound (hal/canopen/options.py).
-    rated_current_mA: float = Field(35.0, gt=0, le=1000.0, description="nominal full-flow current (paper: 2.5 mA is 7 %)")
+    rated_current_mA: float = Field(35.0, gt=0, le=1000.0,
+                                    description="nominal full-flow current (paper: 2.5 mA is 7 %)")
 
 
 class Design(_Strict):
@@ -101,10 +102,12 @@ class Design(_Strict):
     full_current_accel_error_m_per_s2: float = Field(
         35.0, gt=0, le=1000.0,
         description="acceleration error that uses the whole rated current: K3 = i_rated / this (eq. 28)")
-    observer_speed_factor: float = Field(4.0, ge=1, le=100.0, description="observers this many times faster than the loop")
+    observer_speed_factor: float = Field(4.0, ge=1, le=100.0,
+                                         description="observers this many times faster than the loop")
     friction_exponent: float = Field(1.5, gt=1, lt=2, description="mu of eq. 8 (paper: 1.5)")
     threshold_velocity_m_per_s: float = Field(0.02, gt=0, le=5.0, description="D_v of eq. 15 (paper: 0.02 m/s)")
-    design_move_m: float = Field(0.05, gt=0, le=5.0, description="typical move whose velocity profile sets k via eq. 14")
+    design_move_m: float = Field(0.05, gt=0, le=5.0,
+                                 description="typical move whose velocity profile sets k via eq. 14")
     design_move_duration_s: float = Field(0.5, gt=0, le=60.0)
 
 
@@ -163,19 +166,22 @@ class Safety(_Strict):
     # stroke, so a time-out or filter time over 1 s guards nothing (saturation: 10 s, a long
     # move against a load). Checks against the axis's own stroke, limits and the sample period are
     # in AxisConfig and DaemonConfig below.
-    stale_timeout_s: float = Field(0.005, gt=0, le=1.0, description="no new position sample for this long: sensor stale")
+    stale_timeout_s: float = Field(0.005, gt=0, le=1.0,
+                                   description="no new position sample for this long: sensor stale")
     max_speed_m_per_s: float = Field(
         1.5, gt=0, le=10.0,
         description="fastest the rod can physically move; a bigger jump between samples is implausible "
                     "(10 m/s: no valve-driven cylinder moves that fast)")
-    jump_allowance_counts: int = Field(4, ge=0, le=1000, description="sensor quanta allowed on top of max_speed * dt (noise)")
+    jump_allowance_counts: int = Field(4, ge=0, le=1000,
+                                       description="sensor quanta allowed on top of max_speed * dt (noise)")
     soft_limit_margin_m: float = Field(
         0.002, ge=0, le=0.1, description="measured position beyond a soft limit by more than this: fault "
                                          "(the fault threshold must stay inside the stroke)")
     following_error_m: float = Field(
         0.005, gt=0, le=0.05, description="|desired - measured| window while enabled (5 cm off its path the "
                                           "blade has already cut wrong)")
-    following_error_time_s: float = Field(0.010, ge=0, le=1.0, description="how long the window may be exceeded before the fault")
+    following_error_time_s: float = Field(0.010, ge=0, le=1.0,
+                                          description="how long the window may be exceeded before the fault")
     # Gauge pressures: physically never below -0.1 MPa (vacuum); the floor sits below it so that
     # a reading there is a transducer fault, and -1 MPa is as low as that floor can mean
     # anything. 70 MPa (700 bar) is the top of industrial hydraulics.
@@ -187,21 +193,24 @@ class Safety(_Strict):
         4.0e6, ge=0, le=140.0e6,
         description="p_head + p_rod below this: supply lost (the sum sits near supply, 7 MPa; "
                     "moves at the planning limits took it no lower than 5.4 MPa)")
-    pressure_fault_time_s: float = Field(0.020, ge=0, le=1.0, description="how long a pressure may be out of range before the fault")
-    valve_saturation_time_s: float = Field(0.25, gt=0, le=10.0, description="current at its limit for this long while enabled: fault")
+    pressure_fault_time_s: float = Field(0.020, ge=0, le=1.0,
+                                         description="how long a pressure may be out of range before the fault")
+    valve_saturation_time_s: float = Field(0.25, gt=0, le=10.0,
+                                           description="current at its limit for this long while enabled: fault")
 
     # Motion plausibility (fault position_motion_mismatch; the derivation of every default from the
     # plant's valve and cylinder is in daemon/runtime/safety.py, "Motion plausibility").
     motion_current_mA: float = Field(
-        2.5, gt=0, le=100.0, description="valve current beyond which a rod that is not stalled must move: the "
-                                         "valve's lap + torque-motor play (2.14 mA here; quasi-static test 2.2 mA) "
-                                         "with margin")
+        2.5, gt=0, le=100.0,
+        description="valve current beyond which a rod that is not stalled must move: the valve's lap + "
+                    "torque-motor play (2.14 mA here; quasi-static test 2.2 mA) with margin")
     motion_flow_gain_m_per_s_per_A: float = Field(
         6.5, ge=0.1, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
                                           "chamber holds at least stall_drain_pressure_Pa (orifice flow, eqs. 2-3)")
     stall_drain_pressure_Pa: float = Field(
-        1.0e6, gt=0, le=50.0e6, description="draining chamber below this: the rod may be stalled (end stop, load); "
-                                            "with the other chamber at pressure_sum_min_Pa or more: an end-stop pattern")
+        1.0e6, gt=0, le=50.0e6,
+        description="draining chamber below this: the rod may be stalled (end stop, load); with the other "
+                    "chamber at pressure_sum_min_Pa or more: an end-stop pattern")
     frozen_travel_counts: int = Field(
         8, ge=2, le=200, description="commanded travel (sensor counts) with not one count of measured motion: fault "
                                      "(200 counts, 5 mm at 25 um: past the following-error window it guards nothing)")
@@ -212,7 +221,8 @@ class Safety(_Strict):
         0.050, ge=0, le=1.0, description="end-stop pressure pattern this long while the sensor reads mid-stroke: fault "
                                          "(AFC with a 60 kg payload in real time shows it for up to 12 ms)")
     end_stop_zone_m: float = Field(
-        0.002, ge=0, le=0.05, description="within this of a stroke end the end-stop pattern is explained by the end stop")
+        0.002, ge=0, le=0.05,
+        description="within this of a stroke end the end-stop pattern is explained by the end stop")
 
     @model_validator(mode="after")
     def _pressure_order(self) -> Safety:
@@ -271,8 +281,9 @@ class AxisConfig(_Strict):
                            "or a planned move reads as an implausible jump"))
         if self.controller.threshold_current_mA >= 0.5 * self.valve.rated_current_mA:
             errors.append(("controller.threshold_current_mA",
-                           f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): i_th is "
-                           "the valve's quasi-static threshold (paper: ~7 % of rated), more is a relay, not a correction"))
+                           f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): "
+                           "i_th is the valve's quasi-static threshold (paper: ~7 % of rated), more is a relay, "
+                           "not a correction"))
         if self.design.design_move_m >= stroke:
             errors.append(("design.design_move_m", f"must be shorter than the stroke ({stroke:g} m)"))
         # Beyond the rated current the controller never commands: the motion check would be off.
@@ -290,8 +301,9 @@ class AxisConfig(_Strict):
 class LoopConfig(_Strict):
     """The 1 kHz loop thread: real-time set-up, machine-level supervision, start and stop."""
 
-    busy_wait_s: float = Field(0.0, ge=0, le=0.01, description="spin this long before each deadline (costs that share of a core; "
-                                                           "below sample_period_s)")
+    busy_wait_s: float = Field(0.0, ge=0, le=0.01,
+                               description="spin this long before each deadline (costs that share of a core; "
+                                           "below sample_period_s)")
     rt_priority: int = Field(80, ge=0, le=95, description="SCHED_FIFO priority of the loop thread; 0: do not ask")
     helper_priority: int = Field(
         1, ge=0, le=95, description="SCHED_FIFO priority of the daemon's other threads (they share the GIL "
@@ -309,8 +321,10 @@ class LoopConfig(_Strict):
     overrun_streak_limit: int = Field(5, ge=1, le=1000, description="this many ticks in a row that overran: fault")
     # Start-up waits for a bus to come up (CAN devices boot in seconds); a stop is bounded by
     # systemd's TimeoutStopSec. Ten minutes is past any of them.
-    startup_timeout_s: float = Field(5.0, gt=0, le=600.0, description="good samples from every axis within this, or start-up fails")
-    stop_timeout_s: float = Field(5.0, gt=0, le=600.0, description="longest controlled stop on SIGTERM before the valves go safe anyway")
+    startup_timeout_s: float = Field(5.0, gt=0, le=600.0,
+                                     description="good samples from every axis within this, or start-up fails")
+    stop_timeout_s: float = Field(5.0, gt=0, le=600.0,
+                                  description="longest controlled stop on SIGTERM before the valves go safe anyway")
     target_apply_margin_s: float = Field(
         0.001, gt=0, le=0.1,
         description="a move planned off the tick starts this far ahead (late by up to 10 ms is still taken)")
@@ -320,11 +334,14 @@ class LoopConfig(_Strict):
     # against _TELEMETRY_RING_MAX_BYTES for the configured axes (DaemonConfig).
     telemetry_rows: int = Field(16384, ge=64, le=1 << 20, description="ring of per-tick rows the publishers read")
     control_socket: str | None = Field(
-        None, description="local control socket path (default: $RUNTIME_DIRECTORY/control.sock, else /tmp/hydrotrack-<machine>.sock)")
+        None, description="local control socket path (default: $RUNTIME_DIRECTORY/control.sock, "
+                          "else /tmp/hydrotrack-<machine>.sock)")
     control_max_connections: int = Field(
-        16, ge=1, le=1024, description="control socket clients served at once; the next one is refused with an error line")
+        16, ge=1, le=1024,
+        description="control socket clients served at once; the next one is refused with an error line")
     control_idle_timeout_s: float = Field(
-        10.0, gt=0, le=3600, description="a control client that completes no request (or takes no reply) for this long is closed")
+        10.0, gt=0, le=3600,
+        description="a control client that completes no request (or takes no reply) for this long is closed")
     lock_dir: str | None = Field(
         None, description="directory of the single-instance lock files (default: $RUNTIME_DIRECTORY, else "
                           "/run/hydrotrack if writable, else <tmp>/hydrotrack-locks-<uid>)")

@@ -168,7 +168,8 @@ class EmulatorServer:
 
     def _pack_sensor(self) -> memoryview:
         sw = self._sw
-        common = (wire.ST_VALVE_FAILSAFE if self.failsafe else 0) | (wire.ST_WATCHDOG_EXPIRED if self._wd_latched else 0)
+        common = ((wire.ST_VALVE_FAILSAFE if self.failsafe else 0)
+                  | (wire.ST_WATCHDOG_EXPIRED if self._wd_latched else 0))
         self._wd_latched = False
         enable = self.cmd_enable
         for k in range(self.n):

@@ -1,21 +1,25 @@
 """Each fault on the CAN path gives a HAL fault within a stated bound.
 
-| fault                                  | becomes                         | bound (stated in hal/canopen/supervision.py)     |
-|----------------------------------------|---------------------------------|--------------------------------------------------|
-| a device's heartbeat stops             | device_fault "heartbeat lost"   | heartbeat_timeout_ms + one tick                   |
-| EMCY from the valve (internal fault)   | device_fault "EMCY ..."         | the first read() after the EMCY; valve_failsafe   |
-|                                        |                                 | with its next status TPDO (<= 10 SYNCs)           |
-| the sensor's PDOs stop                 | device_fault "TPDO missing"     | lockstep: exactly N = ceil(pdo_timeout/period)    |
-|                                        |                                 | write()s; real time N + 1 ticks                   |
-| garbage: wrong-length frames on a PDO  | device_fault "malformed frames" | the bad_frame_limit-th frame; values never decoded|
-| garbage: foreign ids                   | ignored, counted                | never a fault                                     |
-| a burst of CAN error frames            | device_fault on every axis      | the bus_error_limit-th error frame                |
-| a sensor loses its measurement         | device_fault "EMCY sensor error"| the first read() after its EMCY 0x7300            |
-| bus silent                             | HalLinkError                    | real time: bus_silent_ms + one tick; lockstep:    |
-|                                        |                                 | the first write() (after lockstep_timeout_ms)     |
-| bus-off (error frame)                  | HalLinkError                    | the first read() after it                         |
-| the daemon is killed                   | the valve's own RPDO time-out   | valve_rpdo_timeout_ms + 1 ms (emulator loop);     |
-|                                        | (EMCY 0x8250, spool fail-safe)  | 20 ms here, 10 ms by default                      |
+| fault                                 | becomes                          | bound (see hal/canopen/supervision.py)   |
+|---------------------------------------|----------------------------------|------------------------------------------|
+| a device's heartbeat stops            | device_fault "heartbeat lost"    | heartbeat_timeout_ms + one tick          |
+| EMCY from the valve (internal fault)  | device_fault "EMCY ..."          | the first read() after the EMCY;         |
+|                                       |                                  | valve_failsafe with its next status TPDO |
+|                                       |                                  | (<= 10 SYNCs)                            |
+| the sensor's PDOs stop                | device_fault "TPDO missing"      | lockstep: exactly                        |
+|                                       |                                  | N = ceil(pdo_timeout/period) write()s;   |
+|                                       |                                  | real time N + 1 ticks                    |
+| garbage: wrong-length frames on a PDO | device_fault "malformed frames"  | the bad_frame_limit-th frame; values     |
+|                                       |                                  | never decoded                            |
+| garbage: foreign ids                  | ignored, counted                 | never a fault                            |
+| a burst of CAN error frames           | device_fault on every axis       | the bus_error_limit-th error frame       |
+| a sensor loses its measurement        | device_fault "EMCY sensor error" | the first read() after its EMCY 0x7300   |
+| bus silent                            | HalLinkError                     | real time: bus_silent_ms + one tick;     |
+|                                       |                                  | lockstep: the first write() (after       |
+|                                       |                                  | lockstep_timeout_ms)                     |
+| bus-off (error frame)                 | HalLinkError                     | the first read() after it                |
+| the daemon is killed                  | the valve's own RPDO time-out    | valve_rpdo_timeout_ms + 1 ms (emulator   |
+|                                       | (EMCY 0x8250, spool fail-safe)   | loop); 20 ms here, 10 ms by default      |
 
 Timing bounds on this noisy virtual machine get a stated slack for scheduling (SLACK_S).
 """

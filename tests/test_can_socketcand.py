@@ -61,7 +61,8 @@ def test_python_can_clients_share_one_bus():
             a.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))  # a SYNC: no data
             a.send(can.Message(arbitration_id=0x201, data=bytes([7, 0, 0xED, 0x11]), is_extended_id=False))
             got = [b.recv(2.0), b.recv(2.0)]
-            assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x080, b""), (0x201, bytes([7, 0, 0xED, 0x11]))]
+            assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x080, b""),
+                                                                        (0x201, bytes([7, 0, 0xED, 0x11]))]
             assert not any(m.is_extended_id for m in got)
             assert a.recv(0.1) is None  # never back to its sender
             s.server.transmit([(0x182, bytes([0x70, 0x17, 0, 0, 0]))])  # a device's frame reaches every client

@@ -22,7 +22,8 @@ def test_axis_defaults_merge_under_each_axis():
 @pytest.mark.parametrize("data, path, reason", [
     ({"axes": {"x": {"mechanics": {"mass_kg": -1}}}}, "axes.x.mechanics.mass_kg", "greater than 0"),
     ({"axes": {"x": {"limits": {"sof_min_m": 0.0}}}}, "axes.x.limits.sof_min_m", "Extra inputs"),
-    ({"axes": {"x": {"limits": {"soft_min_m": 0.2, "soft_max_m": 0.1}}}}, "axes.x.limits.soft_min_m", "soft_min_m must be below"),
+    ({"axes": {"x": {"limits": {"soft_min_m": 0.2, "soft_max_m": 0.1}}}}, "axes.x.limits.soft_min_m",
+     "soft_min_m must be below"),
     ({"sample_period_s": "fast"}, "sample_period_s", "valid number"),
     ({"axes": {"x": {"controller": {"kind": "pid"}}}}, "axes.x.controller.kind", "'pd' or 'afc'"),
 ])

@@ -244,7 +244,8 @@ def test_refuses_to_start_outside_the_soft_limits(cfg, tmp_path, capsys):
         CV.run(outside, outside.experiments.convergence, "embedded", quiet=True)
     p = tmp_path / "outside.toml"
     p.write_text('[hal]\nbackend = "embedded"\n[hal.options]\ninitial_position_m = 0.295\n')
-    assert main(["experiment", "observer-online", "--config", str(p), "--quiet", "--no-out"]) == 1  # exit_codes.FAILED: refused
+    # exit_codes.FAILED: refused
+    assert main(["experiment", "observer-online", "--config", str(p), "--quiet", "--no-out"]) == 1
     err = capsys.readouterr().err
     assert "refused" in err and "295.00 mm, outside its soft limits" in err
 
@@ -353,7 +354,8 @@ def test_every_experiment_refuses_a_faulted_axis_or_one_outside_its_soft_limits(
     assert f"experiment {name}: refused: axis x is faulted" in err and "device fault" in err
     outside = tmp_path / "outside.toml"
     outside.write_text('[hal]\nbackend = "embedded"\n[hal.options]\ninitial_position_m = 0.004\n')
-    assert main(["experiment", name, "--config", str(outside), "--quiet", "--no-out"]) == 1  # exit_codes.FAILED: refused
+    # exit_codes.FAILED: refused
+    assert main(["experiment", name, "--config", str(outside), "--quiet", "--no-out"]) == 1
     assert "4.00 mm, outside its soft limits [10.00, 290.00] mm" in capsys.readouterr().err
 
 

@@ -91,7 +91,8 @@ def test_every_command_works_from_another_directory(installed, tmp_path):
 
     packaged = Path(_run([ht, "config-path", "--packaged"], elsewhere, env).stdout.strip())
     assert packaged == site / "hydrotrack_config"
-    assert _run([ht, "config-path"], elsewhere, env).stdout.strip() == f"{packaged / 'hydrotrack.toml'} (packaged default)"
+    out = _run([ht, "config-path"], elsewhere, env).stdout.strip()
+    assert out == f"{packaged / 'hydrotrack.toml'} (packaged default)"
     for example in ("hydrotrack.toml", "hardware.example.toml"):
         r = _run([ht, "check-config", str(packaged / example)], elsewhere, env)
         assert r.returncode == 0 and ": OK" in r.stdout, r.stderr

@@ -345,7 +345,8 @@ def test_flood_then_a_legit_target_the_legit_one_stays_and_no_rejection_goes_unt
             assert legit is not None
             time.sleep(0.6)  # longer than the ring took to drain (~170 ms)
             x = d.loop.slots[0]
-            assert x.target_m == pytest.approx(legit_x), f"a stale flood target replaced {legit} (flood {flood_s:.2f} s)"
+            assert x.target_m == pytest.approx(legit_x), \
+                f"a stale flood target replaced {legit} (flood {flood_s:.2f} s)"
             assert d.newest_accepted_id == legit
             assert svc.intake.counters.rejected[T.SUPERSEDED] + d.superseded >= 1  # the leftovers were refused
             # Suppressed rejection events are counted, and the count stays visible after the next

@@ -126,7 +126,8 @@ def test_stream_over_zenoh_is_complete_at_1khz():
                 batches[str(sample.key_expr).rsplit("/", 1)[-1]].append(decode_batch(sample.payload.to_bytes()))
 
         sub = c.declare_subscriber(svc.keys.telemetry_bin_all, on_bin)
-        jsub = c.declare_subscriber(svc.keys.telemetry_json, lambda s: json_msgs.append(json.loads(s.payload.to_bytes())))
+        jsub = c.declare_subscriber(svc.keys.telemetry_json,
+                                    lambda s: json_msgs.append(json.loads(s.payload.to_bytes())))
         schema = [json.loads(r.ok.payload.to_bytes()) for r in c.get(svc.keys.telemetry_schema, timeout=3.0) if r.ok]
         time.sleep(0.3)  # the subscriptions reach the daemon before the first row
         w = RingWriter(h.telemetry, seconds=3.0)
@@ -166,7 +167,8 @@ def test_ring_overrun_is_reported_as_lost_rows():
     cfg = make_cfg(zenoh_cfg={"telemetry_batch_s": 0.1})
     got: list = []
     with ZenohService(h, cfg) as svc, client(cfg) as c:
-        sub = c.declare_subscriber(svc.keys.telemetry_bin("x"), lambda s: got.append(decode_batch(s.payload.to_bytes())))
+        sub = c.declare_subscriber(svc.keys.telemetry_bin("x"),
+                                   lambda s: got.append(decode_batch(s.payload.to_bytes())))
         time.sleep(0.3)
         w = RingWriter(h.telemetry, seconds=0)
         for k in range(1, 201):  # 200 rows at once into a 64-row ring, before the publisher's next run

@@ -170,7 +170,8 @@ def test_can_device_reboot_is_configured_again_and_reset_brings_the_axes_back(ro
             rig.call(lambda f: f.device("x", role).on_nmt(P.NMT_RESET_NODE, f._clock()))
             _wait(lambda: d.status()["state"] == "FAULT", 5.0, "FAULT after the reboot")
             faults = {f["axis"]: f for f in d.active_faults()}
-            assert faults["x"]["code"] == "hal_device" and f"node {node_id}): rebooted" in faults["x"]["message"], faults
+            fx = faults["x"]
+            assert fx["code"] == "hal_device" and f"node {node_id}): rebooted" in fx["message"], faults
 
             def reset_ok() -> bool:
                 return d.command("reset")["ok"]

@@ -47,7 +47,8 @@ def run_lockstep(tmp_path: Path, record: Path, duration_s: float = 0.4) -> subpr
     the loop holds simulated time for each step), recording to ``record``."""
     script = tmp_path / "script.toml"
     script.write_text(SCRIPT)
-    return subprocess.run([sys.executable, "-m", "daemon.cli", "run", "--set", "zenoh.enabled=false", "--set", "hal.options.seed=7",
+    return subprocess.run([sys.executable, "-m", "daemon.cli", "run",
+                           "--set", "zenoh.enabled=false", "--set", "hal.options.seed=7",
                            "--socket", str(tmp_path / f"{record.stem}.sock"), "--duration-s", str(duration_s),
                            "--script", str(script), "--record", str(record)],
                           cwd=REPO, capture_output=True, text=True, timeout=60)

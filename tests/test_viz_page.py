@@ -102,7 +102,8 @@ def test_operator_page_live_commands_targets_and_a_fault_within_a_second(live_ri
             for i, (x, y) in enumerate(((0.17, 0.12), (0.13, 0.16))):
                 assert c.send_target({"id": f"fish-{i + 1}", "x_m": x, "y_m": y})["accepted"]
                 page.wait_for(f"[...document.querySelectorAll('#targets tbody tr')].some(r => "
-                              f"r.textContent.startsWith('fish-{i + 1}') && r.textContent.includes('in position'))", 10.0)
+                              f"r.textContent.startsWith('fish-{i + 1}') && r.textContent.includes('in position'))",
+                              10.0)
         assert page.eval("hv.faults.length") == 0
 
         # a fault in the emulator: on the page within a second

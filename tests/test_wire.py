@@ -82,7 +82,8 @@ def test_truth_hello_control_round_trip():
     t.axis(1, *([1.5] * 8))
     f = wire.decode(bytes(t.head(5, 6)))
     assert isinstance(f, wire.TruthFrame) and f.seq == 5
-    assert (f.axes[0].position_m, f.axes[0].friction_N, f.axes[0].spool, f.axes[0].current_A) == (0.1, 150.0, -0.5, 0.01)
+    a = f.axes[0]
+    assert (a.position_m, a.friction_N, a.spool, a.current_A) == (0.1, 150.0, -0.5, 0.01)
     h = wire.decode(wire.pack_hello(3, 4, 2))
     assert h == wire.HelloFrame(3, 4, 2, 0)
     c = wire.decode(wire.pack_control({"id": 1, "cmd": "fault", "kind": "spikes"}))

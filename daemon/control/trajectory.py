@@ -89,7 +89,8 @@ class QuinticSegment:
         return self.t0_s + self.duration_s
 
     def evaluate(self, t_s: float) -> None:
-        """Set position/velocity/acceleration at ``t_s`` (clamped to the segment; extrapolates the end state linearly when v1 != 0)."""
+        """Set position/velocity/acceleration at ``t_s`` (clamped to the segment; extrapolates the end
+        state linearly when v1 != 0)."""
         tau = t_s - self.t0_s
         if tau <= 0.0:
             tau = 0.0
@@ -276,8 +277,8 @@ def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, lim
     quintic fits (a target behind a fast move, near a limit), the axis is first brought to rest
     with a smooth stop quintic (distance v0*T/2 + a0*T^2/12, the cubic velocity ramp to rest) and then
     moved rest-to-rest. Failing that (a fast move ending right at a soft limit), the running move
-    ``current``, which is admissible and ends at rest, is finished first. ``duration_s`` asks for a longer move than the limits need (never a
-    shorter one). Costs up to a few milliseconds: plan off the per-tick path.
+    ``current``, which is admissible and ends at rest, is finished first. ``duration_s`` asks for a
+    longer move than the limits need (never a shorter one). Costs up to a few milliseconds: plan off the per-tick path.
     Raises ``TrajectoryError``.
     """
     if not (limits.min_position_m <= target_m <= limits.max_position_m):

@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [row(res.by_id[f.target_id]) for f in fish if f.target_id in res.by_id]
     print(format_table(rows), flush=True)
     done = sum(r["time_to_in_position_s"] is not None for r in rows)
-    print(f"\n{done} of {len(fish)} targets in position; faults: {[e['data'].get('code') for e in res.faults] or 'none'}")
+    codes = [e["data"].get("code") for e in res.faults]
+    print(f"\n{done} of {len(fish)} targets in position; faults: {codes or 'none'}")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "targets.json").write_text(json.dumps({"targets": rows, "faults": res.faults}, indent=2))

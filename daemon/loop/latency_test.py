@@ -228,8 +228,9 @@ def format_report(result: dict) -> str:
     out = []
     comparison = result.get("kind") == "comparison"
     ours = result["ours"] if comparison else result
+    rounds = f" in {result['rounds']} alternating rounds" if comparison else ""
     out.append(f"latency test: period {ours['period_us']:.0f} us, busy-wait tail {ours['busy_wait_us']:.0f} us, "
-               f"{ours['seconds']:.1f} s per tool" + (f" in {result['rounds']} alternating rounds" if comparison else ""))
+               f"{ours['seconds']:.1f} s per tool{rounds}")
     out.append("wake latency (us):")
     out.append(_line("hydrotrack", ours))
     if comparison and result["cyclictest"]:
@@ -247,8 +248,10 @@ def format_report(result: dict) -> str:
     out.append(f"overrun = {OVERRUN_DEFINITION}")
     if "rt" in result:
         out.append("real-time setup:")
-        out.extend(f"  {i['name']:<12} {'granted' if i['granted'] else ('REFUSED' if i['requested'] else 'not asked'):<9} "
-                   f"{i['detail']}" for i in result["rt"]["items"])
+        def granted(i: dict) -> str:
+            return "granted" if i["granted"] else ("REFUSED" if i["requested"] else "not asked")
+
+        out.extend(f"  {i['name']:<12} {granted(i):<9} {i['detail']}" for i in result["rt"]["items"])
     return "\n".join(out)
 
 

@@ -75,7 +75,8 @@ def add_net_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) 
     t.add_argument("--json", action="store_true", help="print the answer (and the final event) as JSON")
     t.set_defaults(func=cmd_target)
 
-    s = sub.add_parser("status", help="the running daemon's status (config file, machine and axis states, faults, timing)",
+    s = sub.add_parser("status",
+                       help="the running daemon's status (config file, machine and axis states, faults, timing)",
                        epilog="examples:\n  hydrotrack status\n  hydrotrack status --via socket --json")
     _add_common(s, add_config)
     s.add_argument("--json", action="store_true", help="print the status as JSON")
@@ -267,7 +268,8 @@ def cmd_target(args) -> int:
 
         def on_event(ev: dict) -> None:
             # in_position or aborted for this target; any fault stops the machine, so it ends the wait too
-            if (ev.get("target_id") == tid and ev.get("kind") in ("in_position", "aborted")) or ev.get("kind") == "fault":
+            kind = ev.get("kind")
+            if (ev.get("target_id") == tid and kind in ("in_position", "aborted")) or kind == "fault":
                 final.append(ev)
                 done.set()
 
@@ -436,7 +438,8 @@ def watch_table(prefix: str, tel: dict, status: dict):
     faults = status.get("faults") or status.get("active_faults")
     if faults:
         for f in faults if isinstance(faults, list) else [faults]:
-            msg = f"  fault: axis {f.get('axis')}: {f.get('code')}: {f.get('message')}" if isinstance(f, dict) else f"  fault: {f}"
+            msg = (f"  fault: axis {f.get('axis')}: {f.get('code')}: {f.get('message')}" if isinstance(f, dict)
+                   else f"  fault: {f}")
             parts.append(Text(msg, "bold red"))
     else:
         parts.append(Text("  faults: none", "green"))
@@ -502,7 +505,8 @@ def cmd_record(args) -> int:
 
         subs = [client.subscribe_telemetry_bin(on_batch)]
         if fmt == "mcap":
-            subs += [client.subscribe_events(on_json(events)), client.subscribe_json(client.keys.status, on_json(statuses))]
+            subs += [client.subscribe_events(on_json(events)),
+                     client.subscribe_json(client.keys.status, on_json(statuses))]
         t0 = time.monotonic()
         with TaskProgress(f"record {args.out}", args.seconds, "s") as bar:
             while (left := args.seconds - (time.monotonic() - t0)) > 0:

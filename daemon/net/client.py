@@ -59,7 +59,9 @@ def _decode(r: zenoh.Reply) -> dict[str, Any]:
             value = json.loads(r.ok.payload.to_bytes())
         except ValueError:
             return {"ok": False, "error": f"undecodable reply on {r.ok.key_expr}"}
-        return value if isinstance(value, dict) else {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
+        if not isinstance(value, dict):
+            return {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
+        return value
     return {"ok": False, "error": r.err.payload.to_string()}
 
 

@@ -45,7 +45,8 @@ class ZenohConfig(_Strict):
     def _endpoints(cls, v: list[str]) -> list[str]:
         return [check_endpoint(e) for e in v]
 
-    config_file: str | None = Field(None, description="a full Zenoh JSON5 config (TLS, auth, ACL); overrides the fields above")
+    config_file: str | None = Field(
+        None, description="a full Zenoh JSON5 config (TLS, auth, ACL); overrides the fields above")
     client_config_file: str | None = Field(
         None, description="the Zenoh JSON5 config the CLI connects with (credentials of an ACL deployment); "
                           "its connect endpoints, if any, win over the daemon's listen endpoints")
@@ -61,8 +62,9 @@ class ZenohConfig(_Strict):
                                   description="events waiting to be published; beyond it they are dropped and counted")
     # 1e5/s is past what a Python worker turns over; a bigger budget is no budget (flood protection off).
     ingress_budget_per_s: int = Field(
-        200, ge=10, le=100_000, description="most messages per second one ingress worker (targets put, targets query, "
-                                   "commands) turns over to Python; a flood beyond it is dropped inside Zenoh's ring channel")
+        200, ge=10, le=100_000,
+        description="most messages per second one ingress worker (targets put, targets query, commands) turns "
+                    "over to Python; a flood beyond it is dropped inside Zenoh's ring channel")
 
 
 class TargetPolicy(_Strict):
@@ -72,11 +74,14 @@ class TargetPolicy(_Strict):
     soft_limit_margin_m: float = Field(0.001, ge=0, le=0.1, description="targets stay this far inside the soft limits")
     # A target per tick (1 kHz) is the most the loop can take; past that the rate limit is off.
     max_rate_hz: float = Field(50.0, gt=0, le=1000.0)
-    rate_burst: int = Field(2, ge=1, le=1000, description="targets allowed back to back before max_rate_hz applies (token bucket depth)")
-    max_payload_bytes: int = Field(1024, gt=0, le=65536, description="a target is ~100 bytes; 64 KiB is the control socket's line cap")
+    rate_burst: int = Field(2, ge=1, le=1000,
+                            description="targets allowed back to back before max_rate_hz applies (token bucket depth)")
+    max_payload_bytes: int = Field(1024, gt=0, le=65536,
+                                   description="a target is ~100 bytes; 64 KiB is the control socket's line cap")
     max_id_length: int = Field(64, ge=1, le=1024)
     max_move_time_s: float = Field(30.0, gt=0, le=3600.0, description="longest move_time_s a target may ask for")
-    duplicate_cache_size: int = Field(1024, ge=1, le=1_000_000, description="ids remembered to answer a duplicate with its earlier reply")
+    duplicate_cache_size: int = Field(1024, ge=1, le=1_000_000,
+                                      description="ids remembered to answer a duplicate with its earlier reply")
     # Checked against each axis's following-error window in DaemonConfig.
     in_position_tolerance_m: float = Field(2.0e-4, gt=0, le=0.01)
     in_position_settle_s: float = Field(0.02, ge=0, le=10.0)

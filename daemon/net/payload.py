@@ -78,7 +78,8 @@ def decode_object(data: bytes | str, what: str = "payload") -> dict[str, Any]:
     except PayloadError:
         raise
     except json.JSONDecodeError as exc:
-        raise PayloadError(JSON, f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        raise PayloadError(JSON,
+                           f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
         raise PayloadError(JSON, f"{what} nests deeper than the parser's recursion limit "
                                  f"(at most {MAX_DEPTH} levels are allowed)") from None

@@ -106,7 +106,8 @@ class ZenohService:
 
     def _declare(self, s: zenoh.Session) -> None:
         k, budget = self.keys, self.zc.ingress_budget_per_s
-        self._events_pub = s.declare_publisher(k.events, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK,
+        self._events_pub = s.declare_publisher(k.events, encoding=JSON,
+                                               congestion_control=zenoh.CongestionControl.BLOCK,
                                                priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
         self._status_pub = s.declare_publisher(k.status, encoding=JSON, congestion_control=zenoh.CongestionControl.DROP,
                                                priority=zenoh.Priority.DATA)

@@ -28,8 +28,9 @@ header then ``row_count`` rows of ``field_count`` float32, row-major::
 Columns (``FIELDS``): ``tick_offset`` (tick - first_tick; exact in float32 below 2**24),
 ``dt_s`` (t_s - t0_s), then the ring's per-axis fields in ``AXIS_FIELDS`` order (SI units,
 ``state`` the AxisState value). The anchor is the same in every batch of one run (the loop takes it
-once at start): it costs 16 bytes a batch and lets any single batch be placed in UTC. A decoder must use ``field_count`` from the header and ignore
-columns past the ones it knows (a later version may append some).
+once at start): it costs 16 bytes a batch and lets any single batch be placed in UTC. A decoder must
+use ``field_count`` from the header and ignore columns past the ones it knows (a later version may
+append some).
 
 Why float32: it halves the stream (2 axes x 1 kHz x 13 x 4 B = 104 kB/s instead of 208 kB/s) and
 loses nothing the machine can measure. Float32 has a 24-bit significand, a relative step of

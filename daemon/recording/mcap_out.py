@@ -203,7 +203,8 @@ class McapRecorder:
                 if self.sink.anchor is None:
                     self.sink.anchor = self.ring.anchor
                 self._event_seq += 1
-                self.sink.write_json(C.EVENTS_TOPIC, ev.t_s, event_json(ev, self._event_seq, "runtime", self.ring.anchor))
+                self.sink.write_json(C.EVENTS_TOPIC, ev.t_s,
+                                     event_json(ev, self._event_seq, "runtime", self.ring.anchor))
 
     def close(self) -> None:
         self._stop.set()

@@ -63,8 +63,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.error("invalid script", error=str(err))
         return USAGE
     source = str(located.path)
-    log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
-             period_s=cfg.sample_period_s, systemd=notifier.enabled)
+    log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes),
+             hal=cfg.hal.backend, period_s=cfg.sample_period_s, systemd=notifier.enabled)
     if not cfg.hal.backend == "embedded":  # a lockstep in-process plant needs no real time
         from daemon.loop.rt import setup_helper_threads
 
@@ -289,7 +289,8 @@ def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], Non
     c.add_argument("--socket", default=None, metavar="PATH", help="control socket path (default: from the config)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, as for run (e.g. to find the socket path)")
-    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S", help="how long to wait for a reply, s (default 5)")
+    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S",
+                   help="how long to wait for a reply, s (default 5)")
     csub = c.add_subparsers(dest="ctl", required=True, metavar="VERB")
     csub.add_parser("status", help="machine and axis states, faults, loop timing")
     csub.add_parser("gains", help="the running gains")

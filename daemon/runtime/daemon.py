@@ -398,7 +398,8 @@ class Daemon:
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
-                                                     if isinstance(getattr(loop.backend, "counters", None), dict) else {})},
+                                                     if isinstance(getattr(loop.backend, "counters", None),
+                                                                   dict) else {})},
             "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
         }
 

@@ -36,7 +36,8 @@ class FaultCode(enum.IntEnum):
 _MESSAGES = {
     FaultCode.SENSOR_STALE: "position sensor stale: no new sample for {a_ms:.1f} ms (limit {b_ms:.1f} ms)",
     FaultCode.SENSOR_IMPLAUSIBLE: "position sensor implausible: {detail}",
-    FaultCode.SOFT_LIMIT: "position {a_mm:.3f} mm outside the soft limits by more than the margin (limit {b_mm:.3f} mm)",
+    FaultCode.SOFT_LIMIT: ("position {a_mm:.3f} mm outside the soft limits by more than the margin "
+                           "(limit {b_mm:.3f} mm)"),
     FaultCode.FOLLOWING_ERROR: "following error {a_mm:.3f} mm outside its window of {b_mm:.3f} mm",
     FaultCode.PRESSURE_RANGE: "pressure out of range: {detail}",
     FaultCode.VALVE_SATURATED: "valve current at its limit ({a_mA:.1f} mA) for {b_ms:.0f} ms",

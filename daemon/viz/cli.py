@@ -26,7 +26,8 @@ def add_viz_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) 
                    help="client Zenoh JSON5 config (credentials); default: zenoh.client_config_file")
     v.add_argument("--host", default="127.0.0.1",
                    help="address both servers listen on (default 127.0.0.1: this computer only)")
-    v.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (default 8765; 0: any free)")
+    v.add_argument("--foxglove-port", type=int, default=8765,
+                   help="Foxglove WebSocket port (default 8765; 0: any free)")
     v.add_argument("--no-foxglove", action="store_true", help="serve only the operator page")
     v.add_argument("--http-port", type=int, default=8766, help="operator page port (default 8766; 0: any free)")
     v.add_argument("--rate-hz", type=float, default=50.0, help="operator page update rate, Hz (default 50)")

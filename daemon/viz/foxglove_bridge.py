@@ -28,7 +28,8 @@ def _foxglove():
 
 
 class FoxgloveBridge:
-    def __init__(self, axes: Sequence[str], host: str = "127.0.0.1", port: int = 8765, name: str = "hydrotrack") -> None:
+    def __init__(self, axes: Sequence[str], host: str = "127.0.0.1", port: int = 8765,
+                 name: str = "hydrotrack") -> None:
         fg = _foxglove()
         self.context = fg.Context()
         self.axes = tuple(axes)
@@ -37,9 +38,10 @@ class FoxgloveBridge:
         def schema(s: dict):
             return fg.Schema(name=s["title"], encoding="jsonschema", data=json.dumps(s).encode())
 
-        self.axis_channels = {a: fg.Channel(C.axis_topic(a), schema=schema(C.AXIS_SAMPLE_SCHEMA), message_encoding="json",
-                                            context=self.context) for a in self.axes}
-        self.topic_channels = {t: fg.Channel(t, schema=schema(C.SCHEMAS[t]), message_encoding="json", context=self.context)
+        self.axis_channels = {a: fg.Channel(C.axis_topic(a), schema=schema(C.AXIS_SAMPLE_SCHEMA),
+                                            message_encoding="json", context=self.context) for a in self.axes}
+        self.topic_channels = {t: fg.Channel(t, schema=schema(C.SCHEMAS[t]), message_encoding="json",
+                                             context=self.context)
                                for t in (C.EVENTS_TOPIC, C.STATUS_TOPIC, C.FAULTS_TOPIC)}
         self.server = fg.start_server(name=name, host=host, port=port, context=self.context)
         self.port = self.server.port

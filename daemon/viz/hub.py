@@ -60,8 +60,9 @@ class Hub:
                 i = int(np.searchsorted(t, nxt))
             self._next_t[axis] = nxt
             self.latest[axis] = self._row(int(ticks[-1]), float(t[-1]), rows[-1])
+            # status has the full anchor; this until then
             if b.loop_start_utc_ns and (self.anchor is None or
-                                        self.anchor.get("loop_start_utc_ns") != b.loop_start_utc_ns):  # status has the full anchor; this until then
+                                        self.anchor.get("loop_start_utc_ns") != b.loop_start_utc_ns):
                 self.anchor = {"loop_start_utc_ns": b.loop_start_utc_ns, "loop_start_mono_ns": b.loop_start_mono_ns}
 
     @staticmethod

@@ -37,8 +37,9 @@ A device that reboots (its boot-up message, 0x700 + id with 0x00) faults its axi
 is configured again from the tick, one SDO request per ``read()`` (``hal/canopen/reconfigure.py``:
 the start-up plan again, and the values read at start-up must read the same, else it stays
 faulted); then NMT start and fresh supervision, after which a ``reset`` brings the axis back.
-``counters``: ``device_restarts``, ``device_reconfigured``. Bus-off, a silent bus (real time: no frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device
-answered within ``lockstep_timeout_ms``) and failing transmissions raise ``HalLinkError``. Bounds: see
+``counters``: ``device_restarts``, ``device_reconfigured``. Bus-off, a silent bus (real time: no
+frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device answered within
+``lockstep_timeout_ms``) and failing transmissions raise ``HalLinkError``. Bounds: see
 ``hal/canopen/supervision.py``.
 """
 
@@ -139,8 +140,8 @@ class CanBackend(hal.HalBackend):
         self._bus_error_window_start_s = 0.0
         self._bus_error_limit = o.bus_error_limit
         self._bus_error_window_s = o.bad_frame_window_ms * 1e-3
-        self.TEXT_BUS_ERRORS = (f"CAN bus errors: {o.bus_error_limit} error frames within {o.bad_frame_window_ms:.0f} ms "
-                                "(wiring, termination, a node at the wrong bit rate)")
+        self.TEXT_BUS_ERRORS = (f"CAN bus errors: {o.bus_error_limit} error frames within "
+                                f"{o.bad_frame_window_ms:.0f} ms (wiring, termination, a node at the wrong bit rate)")
         self._bus_errors = False
         self._lockstep_silent = False  # a lockstep wait after a SYNC got no frame at all
         self._send_failures = 0

@@ -249,12 +249,13 @@ def resolve(options: Mapping[str, Any], axes: Sequence[str], period_s: float) ->
                 tpdo_event_timer_ms=0 if tr == "sync" else p.event_timer_ms,
                 identity=p.identity, label=f"{ax} {ROLE_TEXT[r]} (node {ids[r]})"))
         if scalings[0] != scalings[1]:
-            raise _bad(f"{base}.p_rod", f"{base}.p_head and {base}.p_rod: both transmitters of an axis "
-                                        "need the same unit, decimal_digits and full_scale_Pa (one calibration per axis)")
+            raise _bad(f"{base}.p_rod", f"{base}.p_head and {base}.p_rod: both transmitters of an axis need the "
+                                        "same unit, decimal_digits and full_scale_Pa (one calibration per axis)")
         per_count, full_scale = scalings[0]
         span = full_scale / per_count
         if abs(span - round(span)) > 1e-6 * span:
-            raise _bad(f"{base}.p_head.full_scale_Pa", f"{full_scale} Pa is not a whole number of {per_count:g} Pa steps")
+            raise _bad(f"{base}.p_head.full_scale_Pa",
+                       f"{full_scale} Pa is not a whole number of {per_count:g} Pa steps")
         cals.append(AxisCalibration(position_resolution_m=pos.resolution_m, position_offset_m=pos.offset_m,
                                     pressure_full_scale_Pa=full_scale, pressure_span_counts=round(span)))
         pa_per_count.append(per_count)
@@ -295,7 +296,8 @@ def _check_ids(o: CanOptions, devices: Sequence[DeviceSpec]) -> None:
             if cob is None:
                 continue
             if cob in cobs:
-                raise _bad(f"{PREFIX}.axes.{d.axis}.{d.role}.{name}", f"COB-ID 0x{cob:03X} collides with the {cobs[cob]}")
+                raise _bad(f"{PREFIX}.axes.{d.axis}.{d.role}.{name}",
+                           f"COB-ID 0x{cob:03X} collides with the {cobs[cob]}")
             cobs[cob] = f"{name} of {d.label}"
 
 

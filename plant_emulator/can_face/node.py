@@ -299,6 +299,7 @@ class EmulatedNode:
         return {"node_id": self.node_id, "axis": self.axis, "role": self.role,
                 "nmt_state": P.STATE_NAMES.get(self.nmt_state, hex(self.nmt_state)),
                 "tpdo": {"valid": self.tpdo.valid, "cob_id": self.tpdo.cob_id,
-                         "transmission": self.tpdo.transmission, "mapping": [f"0x{i:04X}.{s:02X}" for i, s in self.tpdo.keys]},
+                         "transmission": self.tpdo.transmission,
+                         "mapping": [f"0x{i:04X}.{s:02X}" for i, s in self.tpdo.keys]},
                 "heartbeat_ms": int(self.value(0x1017, 0)), "heartbeat_stopped": self.heartbeat_stopped,
                 "pdo_stopped": self.pdo_stopped, "error_register": self.error_register, "counters": dict(self.counters)}

@@ -12,10 +12,11 @@
 python-can's ``socketcand`` interface; any other python-can interface (``socketcan`` with
 ``--channel vcan0``, a real adapter) puts the devices on that bus instead. The control channel is UDP
 on ``--control-port`` with ``hal.wire`` CONTROL frames (the UDP emulator's protocol): ping, info,
-status, node (``node_id``: one device in detail), fault, clear, subscribe_truth / unsubscribe_truth (TRUTH frames at every sample instant, the
-experiments' ground truth). Fault kinds: the plant's (dropout, stuck, spikes, open_circuit,
-supply_loss, valve_stuck) and the bus's (heartbeat_stop, pdo_stop, emcy, valve_fault, garbage,
-bus_errors, bus_silent, bus_off), see ``plant_emulator/can_face/face.py``.
+status, node (``node_id``: one device in detail), fault, clear, subscribe_truth / unsubscribe_truth
+(TRUTH frames at every sample instant, the experiments' ground truth). Fault kinds: the plant's
+(dropout, stuck, spikes, open_circuit, supply_loss, valve_stuck) and the bus's (heartbeat_stop,
+pdo_stop, emcy, valve_fault, garbage, bus_errors, bus_silent, bus_off), see
+``plant_emulator/can_face/face.py``.
 
 On start the process prints one JSON line, ``{"event": "listening", "port": ..., "control_port": ...}``
 (so ``--port 0`` works), and exits cleanly on SIGTERM/SIGINT.
@@ -229,7 +230,8 @@ def build_fault_parser() -> argparse.ArgumentParser:
     ap.add_argument("kind", choices=sorted(set(KINDS) | {k.replace("_", "-") for k in KINDS}), help="the fault")
     _client_args(ap)
     ap.add_argument("--axis", default=None, help="axis name (default: every axis)")
-    ap.add_argument("--device", choices=ROLES, default=None, help="heartbeat_stop, pdo_stop, emcy, garbage: which device")
+    ap.add_argument("--device", choices=ROLES, default=None,
+                    help="heartbeat_stop, pdo_stop, emcy, garbage: which device")
     ap.add_argument("--code", type=_int_auto, default=None, help="emcy/valve_fault: EMCY error code (e.g. 0x5000)")
     ap.add_argument("--what", choices=["wrong_length", "foreign"], default=None, help="garbage: which kind")
     ap.add_argument("--per-sync", type=int, default=None, metavar="N",
