@@ -683,6 +683,8 @@ _RELATIVE_FILES = (("zenoh", "config_file"), ("zenoh", "client_config_file"))
 def _files_beside(data: dict[str, Any], base: Path) -> None:
     for section, key in _RELATIVE_FILES:
         sec = data.get(section)
-        value = sec.get(key) if isinstance(sec, dict) else None
+        if not isinstance(sec, dict):
+            continue
+        value = sec.get(key)
         if isinstance(value, str) and value and not Path(value).is_absolute():
             sec[key] = str(base / value)

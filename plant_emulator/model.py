@@ -144,8 +144,8 @@ class AxisPlant:
     def derivatives(self, t: float, state: Sequence[float], current_A: float) -> np.ndarray:
         """d(state)/dt; the same physics as ``step`` (numpy-friendly, for solve_ivp)."""
         del t
-        s = [float(a) for a in state]
-        return np.array(self._rates(*s, self.spool_command(float(current_A))))
+        x, v, ph, pr, xs, vs, z, fh, fr = (float(a) for a in state)
+        return np.array(self._rates(x, v, ph, pr, xs, vs, z, fh, fr, self.spool_command(float(current_A))))
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -278,7 +278,8 @@ class AxisPlant:
 
     @property
     def acceleration_m_per_s2(self) -> float:
-        return self._rates(*self.state, self.effective_current_A * self._inv_i_rated)[1]
+        x, v, ph, pr, xs, vs, z, fh, fr = self.state
+        return self._rates(x, v, ph, pr, xs, vs, z, fh, fr, self.effective_current_A * self._inv_i_rated)[1]
 
     @property
     def head_area_m2(self) -> float:

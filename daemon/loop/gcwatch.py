@@ -43,7 +43,7 @@ class GcWatch:
             self._installed = False
 
     def take(self) -> dict:
-        out = {f"gc{g}_count": self.count[g] for g in range(3)}
+        out: dict[str, float] = {f"gc{g}_count": self.count[g] for g in range(3)}
         out.update({f"gc{g}_max_ms": round(self.max_ns[g] / 1e6, 3) for g in range(3)})
         self.count = [0, 0, 0]
         self.max_ns = [0, 0, 0]

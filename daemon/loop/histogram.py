@@ -143,7 +143,7 @@ class LatencyHistogram:
 
     def snapshot(self, include_bins: bool = False) -> dict:
         """Plain, JSON-serialisable figures in microseconds (what logs and reports want)."""
-        snap = {
+        snap: dict[str, object] = {
             "count": self.count,
             "p50_us": self.percentile(50) / US,
             "p99_us": self.percentile(99) / US,

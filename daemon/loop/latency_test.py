@@ -134,7 +134,7 @@ def _cyclictest_hist(seconds: float, period_us: int, priority: int | None) -> tu
     base = ["cyclictest", "-t1", f"-i{period_us}", f"-l{loops}", "-m", "-q", f"-h{CYCLICTEST_HIST_US}",
             "--default-system"]
     tries = ([base + [f"-p{priority}"]] if priority else []) + [base]
-    notes = []
+    notes: list[str] = []
     for cmd in tries:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds * 3 + 30)
         if proc.returncode == 0:
@@ -193,7 +193,10 @@ def compare_with_cyclictest(seconds: float, period_s: float = 0.001, rounds: int
                 clock_overruns += c.overruns
                 skipped += c.skipped_deadlines
             elif have_cyclictest:
-                h, info = _cyclictest_hist(slice_s, period_us, priority)
+                got = _cyclictest_hist(slice_s, period_us, priority)
+                if got is None:
+                    raise RuntimeError("cyclictest is no longer installed")
+                h, info = got
                 cyc.merge(h)
     ours = _loop_result(wake, comp, period_s, busy_wait_s, seconds / 2, clock_overruns, skipped)
     result = {"kind": "comparison", "seconds": seconds, "rounds": rounds, "slice_s": slice_s,
@@ -205,7 +208,7 @@ def compare_with_cyclictest(seconds: float, period_s: float = 0.001, rounds: int
     theirs = _cyclictest_result(cyc, period_us, seconds / 2, info or {})
     result["cyclictest"] = theirs
     ow, tw = ours["wake_latency_us"], theirs["wake_latency_us"]
-    ratios = {k.removesuffix("_us"): _ratio(ow[k], tw[k]) for k in _FIGURES}
+    ratios: dict[str, float | str | None] = {k.removesuffix("_us"): _ratio(ow[k], tw[k]) for k in _FIGURES}
     o_n, t_n = ours["overruns"], theirs["overruns"]
     # Rates, not counts: the two sample counts differ (our skipped deadlines are not samples).
     rate_o, rate_t = o_n / max(1, ours["ticks"]), t_n / max(1, theirs["ticks"])

@@ -62,7 +62,8 @@ def _decode(r: zenoh.Reply) -> dict[str, Any]:
         if not isinstance(value, dict):
             return {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
         return value
-    return {"ok": False, "error": r.err.payload.to_string()}
+    err = r.err
+    return {"ok": False, "error": err.payload.to_string() if err is not None else "an empty reply"}
 
 
 def _warn_stderr(text: str) -> None:

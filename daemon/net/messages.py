@@ -66,8 +66,7 @@ def telemetry_json(row: Sequence[float], axes: Sequence[str], anchor=None) -> di
                            "axes": {}}
     for i, axis in enumerate(axes):
         base = 2 + i * n
-        d = {f: float(row[base + j]) for j, f in enumerate(AXIS_FIELDS)}
-        d["state"] = int(d["state"])
-        d["state_name"] = state_name(d["state"])
-        out["axes"][axis] = d
+        values = {f: float(row[base + j]) for j, f in enumerate(AXIS_FIELDS)}
+        state = int(values["state"])
+        out["axes"][axis] = {**values, "state": state, "state_name": state_name(state)}
     return out

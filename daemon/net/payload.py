@@ -19,6 +19,7 @@ in lowercase as documented; ``"PD"`` is not ``"pd"`` on either face.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from typing import Any
 
 # Rejection codes shared with ``daemon.net.targets`` (which re-exports them).
@@ -48,6 +49,7 @@ def nesting_depth(obj: Any) -> int:
     stack = [(obj, 1)]
     while stack:
         v, d = stack.pop()
+        children: Iterable[Any]
         if isinstance(v, dict):
             children = v.values()
         elif isinstance(v, list):

@@ -85,7 +85,7 @@ class ZenohService:
         self._status_seq = 0
         self._workers: list = []
         self._declared: list = []
-        self._token = None
+        self._token: zenoh.LivelinessToken | None = None
         self._telemetry: TelemetryPublisher | None = None
         self._listening = False
         self._closed = False
@@ -254,7 +254,10 @@ class ZenohService:
         payload = query.payload
         try:
             args = commands.parse_args(name, payload.to_bytes() if payload is not None else None,
-                                       list(query.parameters), self.axes)
+                                       # zenoh's stub types Parameters.__iter__ as a list, not an
+                                       # iterator; it yields the (key, value) pairs
+                                       list(query.parameters),  # type: ignore[call-overload]
+                                       self.axes)
         except commands.CommandError as exc:
             reply = {"ok": False, "error": str(exc)}
         else:

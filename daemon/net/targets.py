@@ -48,7 +48,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from daemon.net.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object
@@ -263,11 +263,7 @@ class IntakeCounters:
     submitted: int = 0
     accepted: int = 0
     duplicates: int = 0
-    rejected: dict[str, int] | None = None
-
-    def __post_init__(self) -> None:
-        if self.rejected is None:
-            self.rejected = dict.fromkeys(CODES, 0)
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CODES, 0))
 
     def as_dict(self) -> dict[str, Any]:
         return {"received": self.received, "submitted": self.submitted, "accepted": self.accepted,

@@ -186,7 +186,7 @@ class AxisMessages:
                 return (self._fmt % (tick, row, t_s, *values, err, state, state_name(state))).encode()
         except (TypeError, ValueError):
             pass
-        d = {"tick": int(tick), "row": int(row), "t_s": float(t_s)}
+        d: dict[str, float | str | None] = {"tick": int(tick), "row": int(row), "t_s": float(t_s)}
         # not strict: a row whose length does not match (the fast path's TypeError) keeps what it has
         for f, v in zip(self.fields, values, strict=False):
             d[f] = float(v) if math.isfinite(v) else None

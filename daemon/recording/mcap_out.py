@@ -14,10 +14,14 @@ import json
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from daemon.recording import channels as C
+
+if TYPE_CHECKING:
+    from daemon.loop.anchor import TimeAnchor
 
 PERIOD_S = 0.05
 
@@ -64,7 +68,7 @@ class McapSink:
             self.topic_channel[topic] = self.w.register_channel(topic=topic, message_encoding="json", schema_id=s)
         self._seq: dict[int, int] = {}
         self.counts: dict[str, int] = {C.axis_topic(a): 0 for a in self.axes}
-        self.anchor = None
+        self.anchor: TimeAnchor | None = None
         self.closed = False
 
     def log_time_ns(self, t_s: float) -> int:
@@ -149,6 +153,9 @@ class McapRecorder:
             self._flush_locked()
 
     def _flush_locked(self) -> None:
+        sink = self.sink
+        if sink is None:
+            raise RuntimeError("McapRecorder flushed before start()")
         rows, self._cursor, lost = self.ring.read(self._cursor, max_rows=4096)
         if self.lossless:
             self.ring.track("recorder-mcap", self._cursor)
@@ -156,9 +163,9 @@ class McapRecorder:
             self.lost += lost
             self.log.warning("recorder lost rows", lost=lost)
         if len(rows):
-            if self.sink.anchor is None:
-                self.sink.anchor = self.ring.anchor
-            self.sink.write_ring_rows(rows, self._cursor - len(rows))
+            if sink.anchor is None:
+                sink.anchor = self.ring.anchor
+            sink.write_ring_rows(rows, self._cursor - len(rows))
             self.rows += len(rows)
 
     def _run(self) -> None:

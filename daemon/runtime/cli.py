@@ -11,11 +11,15 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from daemon.config import ConfigError, check_config, load_config
 from daemon.config_locate import locate_config
 from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
 
+if TYPE_CHECKING:  # both are imported where used (the command's start-up cost)
+    from daemon.recording.mcap_out import McapRecorder
+    from daemon.runtime.recorder import CsvRecorder
 
 def _print_config_error(exc: ConfigError) -> int:
     print(f"{exc.source}: INVALID", file=sys.stderr)
@@ -110,7 +114,8 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
         notifier.status(f"start-up failed: {err}")
         return FAILED
     sup = Supervisor(daemon, notifier, log)
-    server = recorder = runner = zsvc = None
+    server = runner = zsvc = None
+    recorder: CsvRecorder | McapRecorder | None = None
     try:
         if cfg.zenoh.enabled:
             # After open() (the telemetry ring exists), before start_loop() (the network threads

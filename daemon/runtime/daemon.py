@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import hal
 from daemon.config import DaemonConfig
@@ -109,7 +109,8 @@ class Daemon:
 
     def start_loop(self, until_s: float = float("inf")) -> None:
         """Start the loop thread (after every other thread: they must not inherit its priority)."""
-        assert self.loop is not None
+        loop = self.loop
+        assert loop is not None
         sys.setswitchinterval(self.cfg.loop.gil_switch_interval_s)
         ready = threading.Event()
 
@@ -119,7 +120,7 @@ class Daemon:
                 self.rt_report = setup_realtime(lc.rt_priority, lc.cpus, lc.lock_memory, lc.gc_freeze)
             ready.set()
             try:
-                self.loop.run(until_s)
+                loop.run(until_s)
             except BaseException as exc:  # re-raised; the supervisor reports it and exits non-zero
                 self._loop_error = exc
                 raise
@@ -192,7 +193,9 @@ class Daemon:
             if self.lockstep:
                 cmd = Command(CommandKind.PLAN, arg=plan)
                 self._post_and_wait(cmd, timeout_s)
-                return cmd.result, cmd.ok and isinstance(cmd.result, ApplyMove), cmd.reason
+                # a PLAN command's result is what plan() returned
+                result = cast("ApplyMove | str | None", cmd.result)
+                return result, cmd.ok and isinstance(result, ApplyMove), cmd.reason
             pm = plan(self._apply_time_s(attempt))
             if not isinstance(pm, ApplyMove):
                 return pm, False, "" if pm is None else pm
@@ -277,7 +280,7 @@ class Daemon:
                 assert isinstance(pm, ApplyMove)
                 duration = max(t.t_end_s for t in pm.trajectories) - pm.t_apply_s
                 result = TargetResult(True, "", was_moving, duration)
-                t0_ns = getattr(self.loop.clock, "t0_ns", None)  # real time only: simulated time has none
+                t0_ns = getattr(loop.clock, "t0_ns", None)  # real time only: simulated time has none
                 self.outbox.put(Event("accepted", pm.t_apply_s, request.target_id, None,
                                       {"positions_m": dict(request.positions_m), "planned_duration_s": duration,
                                        "replanned": was_moving,
@@ -382,6 +385,7 @@ class Daemon:
             return {"machine": self.machine, "state": "INIT", "running": False}
         states = loop.states()
         clock = loop.clock
+        counters = getattr(loop.backend, "counters", None)  # a backend's own, where it keeps some
         axes = {}
         for s in loop.slots:
             c = s.ctrl
@@ -397,9 +401,8 @@ class Daemon:
             "loop": {"ticks": clock.ticks, "overruns": clock.overruns, "skipped_deadlines": clock.skipped_deadlines,
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),
                      "hal_errors": loop.hal_errors},
-            "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
-                                                     if isinstance(getattr(loop.backend, "counters", None),
-                                                                   dict) else {})},
+            "hal": {"backend": loop.backend.name,
+                    **({"counters": dict(counters)} if isinstance(counters, dict) else {})},
             "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
         }
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class CsvRecorder:
         self._prev_tick: int | None = 0 if self._cursor == 0 else self._tick_before(self._cursor)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._f = None
+        self._f: TextIO | None = None
         # Integers as integers (tick, state); signals with 9 significant digits (float64 -> text
         # round-trips to 1e-9 relative, enough for 25 um counts on a 0.3 m stroke).
         self.columns = (*ring.columns, *MARK_COLUMNS)
@@ -69,6 +70,9 @@ class CsvRecorder:
 
     def flush(self) -> None:
         """Append the rows written since the last flush, each marked (see the module docstring)."""
+        f = self._f
+        if f is None:
+            raise RuntimeError("CsvRecorder.flush() before start()")
         rows, self._cursor, lost = self.ring.read(self._cursor)
         if self.lossless:
             self.ring.track("recorder", self._cursor)
@@ -87,7 +91,7 @@ class CsvRecorder:
         lost_col[0] = lost
         self._prev_tick = int(ticks[-1])
         self.skipped_ticks += int(skipped.sum())
-        np.savetxt(self._f, np.column_stack((rows, skipped, lost_col)), fmt=self._fmt, delimiter=",")
+        np.savetxt(f, np.column_stack((rows, skipped, lost_col)), fmt=self._fmt, delimiter=",")
         self.rows += len(rows)
 
     def _run(self) -> None:

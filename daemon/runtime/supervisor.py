@@ -90,6 +90,7 @@ class Supervisor:
                     "code": FaultCode(code).label, "message": fault_message(code, a, b, detail),
                     "t_mono_s": slot.fault_mono_s}))
             elif kind == TickEvent.AXIS_IN_POSITION:
+                assert ax is not None  # the tick files an axis's in-position under that axis
                 self._in_pos.setdefault(serial, {})[ax] = {
                     "final_error_m": a, "settle_time_s": b, "peak_following_error_m": c}
             elif kind == TickEvent.IN_POSITION:

@@ -19,8 +19,12 @@ from __future__ import annotations
 
 from array import array
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from daemon.loop.anchor import TimeAnchor
 
 AXIS_FIELDS = (
     "desired_position_m",
@@ -55,7 +59,7 @@ class TelemetryRing:
         self.row_len = len(self.columns)
         self.capacity = int(capacity_rows)
         self.written = 0  # rows written since start; row r lives at (r % capacity)
-        self.anchor = None  # TimeAnchor of loop time 0, set by the loop once before its first row
+        self.anchor: TimeAnchor | None = None  # TimeAnchor of loop time 0, set by the loop once before its first row
         self._buf = array("d", bytes(8 * self.row_len * self.capacity))
         self._readers: dict[str, int] = {}  # lossless readers' cursors (lockstep back-pressure)
 

@@ -67,12 +67,10 @@ class Hub:
 
     @staticmethod
     def _row(tick: int, t_s: float, r) -> dict:
-        d = {f: float(r[j]) for f, j in _IX.items()}
-        d["state"] = int(d["state"])
-        d["state_name"] = C.state_name(d["state"])
-        d["error_m"] = d["desired_position_m"] - d["position_m"]
-        d["tick"], d["t_s"] = tick, t_s
-        return d
+        values = {f: float(r[j]) for f, j in _IX.items()}
+        state = int(values["state"])
+        return {**values, "state": state, "state_name": C.state_name(state),
+                "error_m": values["desired_position_m"] - values["position_m"], "tick": tick, "t_s": t_s}
 
     def on_event(self, ev: dict) -> None:
         with self._lock:

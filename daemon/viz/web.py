@@ -81,7 +81,7 @@ class WebServer:
             await self._runner.cleanup()
 
     # -- handlers ---------------------------------------------------------------------------------
-    async def _index(self, request: web.Request) -> web.Response:
+    async def _index(self, request: web.Request) -> web.StreamResponse:
         return web.FileResponse(STATIC / "index.html")
 
     def _hello(self) -> dict:

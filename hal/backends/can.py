@@ -103,8 +103,7 @@ class CanBackend(hal.HalBackend):
         #: the 0x6030 speed value of each axis (m/s) when the position TPDO maps it, else NaN.
         self.velocity_m_per_s = [float("nan")] * n
         # Preallocated frames: one RPDO per valve, the SYNC, our heartbeat.
-        self._rpdo_msgs = tuple(can.Message(arbitration_id=v.rpdo_cob_id, data=bytearray(v.rpdo.dlc),
-                                            is_extended_id=False) for v in self._valve)
+        self._rpdo_msgs = tuple(self._rpdo_frame(v) for v in self._valve)
         self._rpdo_struct = pdo.valve_rpdo_layout().struct
         self._sync_msg = can.Message(arbitration_id=P.SYNC_COB_ID, data=_NO_DATA, is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=P.HEARTBEAT_BASE + o.master_node_id,
@@ -226,19 +225,28 @@ class CanBackend(hal.HalBackend):
         self._running = True
         self._wait_first_pdos()
 
+    @staticmethod
+    def _rpdo_frame(valve: DeviceSpec) -> can.Message:
+        # options.resolve gives every valve its RPDO (as startup.py relies on too)
+        assert valve.rpdo is not None and valve.rpdo_cob_id is not None
+        return can.Message(arbitration_id=valve.rpdo_cob_id, data=bytearray(valve.rpdo.dlc), is_extended_id=False)
+
     def _check_device(self, d: DeviceSpec, results: dict[str, int | float]) -> None:
         k = self.axes.index(d.axis)
         base = f"hal.options.axes.{d.axis}.{d.role}"
         if d.role == "valve":
             want_mA = self.cfg.axis_options(d.axis).valve.rated_current_mA
             have_uA = results.get("rated_current_uA")
-            if want_mA is None and have_uA is None:
-                raise HalOpenError(f"{d.label}: the valve does not report its rated current (0x2001); "
-                                   f"set {base}.rated_current_mA")
             if want_mA is not None and have_uA is not None and abs(have_uA * 1e-3 - want_mA) > 1e-3 * want_mA:
                 raise HalOpenError(f"{d.label}: rated current {have_uA * 1e-3:g} mA (0x2001) but {base}."
                                    f"rated_current_mA = {want_mA:g}")
-            self._rated_A[k] = (want_mA / 1e3) if want_mA is not None else float(have_uA) / 1e6
+            if want_mA is not None:
+                self._rated_A[k] = want_mA / 1e3
+            elif have_uA is not None:
+                self._rated_A[k] = float(have_uA) / 1e6
+            else:
+                raise HalOpenError(f"{d.label}: the valve does not report its rated current (0x2001); "
+                                   f"set {base}.rated_current_mA")
             self.valve_statusword[k] = int(results.get("statusword", 0))
         elif d.role == "position":
             step_nm = int(results["position_step_nm"])
@@ -547,7 +555,7 @@ class CanBackend(hal.HalBackend):
         sw = self.valve_statusword[k]
         state = cia408.state_of(sw)
         if state in cia408.FAULT_STATES:
-            return self._valve_texts[k][state.name]  # type: ignore[union-attr]
+            return self._valve_texts[k][state.name]
         if (self._enabled[k] and state != ValveState.ACTIVE
                 and t_clock - self._enable_since[k] > self.cfg.options.activate_timeout_ms * 1e-3):
             return self._valve_texts[k]["not_active"]

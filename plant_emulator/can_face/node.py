@@ -43,6 +43,9 @@ ABORT_VALUE_RANGE = 0x06090030
 ABORT_DEVICE_STATE = 0x08000022
 
 _EMCY = struct.Struct("<HB5s")
+# What canopen's ODVariable.decode_raw gives back (and an object's value can be).
+ODValue = int | float | str | bytes | bytearray
+
 _TYPE_CODE = {od_mod.BOOLEAN: "?", od_mod.INTEGER8: "b", od_mod.INTEGER16: "h", od_mod.INTEGER32: "i",
               od_mod.UNSIGNED8: "B", od_mod.UNSIGNED16: "H", od_mod.UNSIGNED32: "I", od_mod.REAL32: "f"}
 
@@ -104,7 +107,7 @@ class EmulatedNode:
             raise SdoAbortedError(ABORT_NO_SUBINDEX)
         return obj[subindex]
 
-    def value(self, index: int, subindex: int = 0) -> int | float | str | bytes:
+    def value(self, index: int, subindex: int = 0) -> ODValue:
         """The present value of an object (live, written, or the EDS default)."""
         var = self._var(index, subindex)
         key = (index, subindex)
@@ -146,7 +149,7 @@ class EmulatedNode:
                 if not cob & P.PDO_COB_ID_INVALID or int(self.value(index, 0)) != 0:
                     raise SdoAbortedError(ABORT_DEVICE_STATE)
             else:
-                n = var.decode_raw(data)
+                n = int(var.decode_raw(data))  # sub-index 0 of a mapping: UNSIGNED8
                 if n and not cob & P.PDO_COB_ID_INVALID:
                     raise SdoAbortedError(ABORT_DEVICE_STATE)
                 bits = 0
@@ -164,12 +167,12 @@ class EmulatedNode:
                     raise SdoAbortedError(ABORT_PDO_LENGTH)
         if index in (0x1400, 0x1800) and subindex == 1:
             old = int(self.value(index, 1))
-            new = var.decode_raw(data)
+            new = int(var.decode_raw(data))  # a COB-ID: UNSIGNED32
             if (not old & P.PDO_COB_ID_INVALID and not new & P.PDO_COB_ID_INVALID
                     and (old & 0x7FF) != (new & 0x7FF)):
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
 
-    def on_write(self, index: int, subindex: int, value: float | str | bytes) -> None:
+    def on_write(self, index: int, subindex: int, value: ODValue) -> None:
         """A parameter changed (profile subclasses extend)."""
         if index in (0x1800, 0x1A00):
             self.tpdo = self._pdo_config(0x1800, 0x1A00)
@@ -182,7 +185,10 @@ class EmulatedNode:
         for k in range(1, n + 1):
             idx, sub, _ = pdo.unpack_mapping(int(self.value(mapping, k)))
             keys.append((idx, sub))
-            codes.append(_TYPE_CODE[self._var(idx, sub).data_type])
+            data_type = self._var(idx, sub).data_type
+            if data_type is None:  # an object without a type has no PDO encoding
+                raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+            codes.append(_TYPE_CODE[data_type])
         try:
             timer = int(self.value(comm, 5))
         except SdoAbortedError:
