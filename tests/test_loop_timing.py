@@ -77,7 +77,7 @@ CYCLICTEST_SAMPLE = """\
 # Histogram Overflow at cycle number:
 # Thread 0: 00032 00061 00079 00092 00101 00108 00109 00110 00111 00112 00113 00131 00207 00259 00260 00282 00283 00284 00345 00347 00381 00382 00387 00401 00441 00531 00535 00541 00547 00577 00581 00601 00608 00621 00676 00699 00757 00758 00821 00834 00850 00858 00895 00921 00961 00984 01087 01121 01171 01204 # 00083 others
 
-"""
+"""  # noqa: E501 - cyclictest's own output, verbatim
 
 
 pytestmark = pytest.mark.timeout(60)
@@ -203,7 +203,7 @@ def test_realtime_clock_mean_period_and_skip_after_stall_on_the_real_clock():
         c.end_compute()
     # Absolute deadlines: every wake is at or after deadline k (never early), and typically close to
     # it (median, robust to the multi-ms stalls of a loaded VM). Timing figures belong in bench.
-    lateness = sorted(w - k * period_s for w, k in zip(wakes, ks))
+    lateness = sorted(w - k * period_s for w, k in zip(wakes, ks, strict=True))
     assert lateness[0] >= -1e-6
     assert lateness[len(lateness) // 2] < period_s
     # Stall inside a tick until 5.2 ms past its deadline: deadlines k+1..k+5 are lost.

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mcap")
-from mcap.reader import make_reader  # noqa: E402
+from mcap.reader import make_reader
 
 from daemon.cli import main
 from daemon.recording import channels as C
 from daemon.recording.reader import load, mcap_summary
-from tests.net_support import RingWriter, row_value  # noqa: E402
+from tests.net_support import RingWriter, row_value
 
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[1]
@@ -47,7 +47,8 @@ def run_lockstep(tmp_path: Path, record: Path, duration_s: float = 0.4) -> subpr
     the loop holds simulated time for each step), recording to ``record``."""
     script = tmp_path / "script.toml"
     script.write_text(SCRIPT)
-    return subprocess.run([sys.executable, "-m", "daemon.cli", "run", "--set", "zenoh.enabled=false", "--set", "hal.options.seed=7",
+    return subprocess.run([sys.executable, "-m", "daemon.cli", "run",
+                           "--set", "zenoh.enabled=false", "--set", "hal.options.seed=7",
                            "--socket", str(tmp_path / f"{record.stem}.sock"), "--duration-s", str(duration_s),
                            "--script", str(script), "--record", str(record)],
                           cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -148,9 +149,7 @@ def test_run_refuses_a_record_suffix_it_cannot_name(tmp_path):
 @pytest.fixture
 def net_daemon():
     from daemon.net.service import ZenohService
-    from tests.net_support import FakeHandle, free_port
-
-    from tests.net_support import make_cfg
+    from tests.net_support import FakeHandle, free_port, make_cfg
 
     port = free_port()
     h = FakeHandle(machine="testline")

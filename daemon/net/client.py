@@ -59,8 +59,11 @@ def _decode(r: zenoh.Reply) -> dict[str, Any]:
             value = json.loads(r.ok.payload.to_bytes())
         except ValueError:
             return {"ok": False, "error": f"undecodable reply on {r.ok.key_expr}"}
-        return value if isinstance(value, dict) else {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
-    return {"ok": False, "error": r.err.payload.to_string()}
+        if not isinstance(value, dict):
+            return {"ok": False, "error": f"reply on {r.ok.key_expr} is not an object"}
+        return value
+    err = r.err
+    return {"ok": False, "error": err.payload.to_string() if err is not None else "an empty reply"}
 
 
 def _warn_stderr(text: str) -> None:

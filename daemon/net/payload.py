@@ -19,6 +19,7 @@ in lowercase as documented; ``"PD"`` is not ``"pd"`` on either face.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from typing import Any
 
 # Rejection codes shared with ``daemon.net.targets`` (which re-exports them).
@@ -48,6 +49,7 @@ def nesting_depth(obj: Any) -> int:
     stack = [(obj, 1)]
     while stack:
         v, d = stack.pop()
+        children: Iterable[Any]
         if isinstance(v, dict):
             children = v.values()
         elif isinstance(v, list):
@@ -78,7 +80,8 @@ def decode_object(data: bytes | str, what: str = "payload") -> dict[str, Any]:
     except PayloadError:
         raise
     except json.JSONDecodeError as exc:
-        raise PayloadError(JSON, f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        raise PayloadError(JSON,
+                           f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
         raise PayloadError(JSON, f"{what} nests deeper than the parser's recursion limit "
                                  f"(at most {MAX_DEPTH} levels are allowed)") from None

@@ -11,12 +11,17 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import hal
 
 from daemon.config import ConfigError, check_config, load_config
 from daemon.config_locate import locate_config
 from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
+
+if TYPE_CHECKING:  # both are imported where used (the command's start-up cost)
+    from daemon.recording.mcap_out import McapRecorder
+    from daemon.runtime.recorder import CsvRecorder
 
 
 def _plant_in_process(backend: str) -> bool:
@@ -72,8 +77,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.error("invalid script", error=str(err))
         return USAGE
     source = str(located.path)
-    log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes), hal=cfg.hal.backend,
-             period_s=cfg.sample_period_s, systemd=notifier.enabled)
+    log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes),
+             hal=cfg.hal.backend, period_s=cfg.sample_period_s, systemd=notifier.enabled)
     if not _plant_in_process(cfg.hal.backend):  # a lockstep in-process plant needs no real time
         from daemon.loop.rt import setup_helper_threads
 
@@ -121,7 +126,8 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
         notifier.status(f"start-up failed: {err}")
         return FAILED
     sup = Supervisor(daemon, notifier, log)
-    server = recorder = runner = zsvc = None
+    server = runner = zsvc = None
+    recorder: CsvRecorder | McapRecorder | None = None
     try:
         if cfg.zenoh.enabled:
             # After open() (the telemetry ring exists), before start_loop() (the network threads
@@ -300,7 +306,8 @@ def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], Non
     c.add_argument("--socket", default=None, metavar="PATH", help="control socket path (default: from the config)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, as for run (e.g. to find the socket path)")
-    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S", help="how long to wait for a reply, s (default 5)")
+    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S",
+                   help="how long to wait for a reply, s (default 5)")
     csub = c.add_subparsers(dest="ctl", required=True, metavar="VERB")
     csub.add_parser("status", help="machine and axis states, faults, loop timing")
     csub.add_parser("gains", help="the running gains")

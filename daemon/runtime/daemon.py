@@ -26,11 +26,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import hal
-from hal import HalBackend
-
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
 from daemon.loop.clock import LockstepClock, RealTimeClock
@@ -41,6 +39,7 @@ from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind, Reply
 from daemon.runtime.planner import Planner
 from daemon.runtime.states import AxisState, machine_state
+from hal import HalBackend
 
 _REPLY_TIMEOUT_S = 1.0
 _PLAN_ATTEMPTS = 4
@@ -113,7 +112,8 @@ class Daemon:
 
     def start_loop(self, until_s: float = float("inf")) -> None:
         """Start the loop thread (after every other thread: they must not inherit its priority)."""
-        assert self.loop is not None
+        loop = self.loop
+        assert loop is not None
         sys.setswitchinterval(self.cfg.loop.gil_switch_interval_s)
         ready = threading.Event()
 
@@ -123,8 +123,8 @@ class Daemon:
                 self.rt_report = setup_realtime(lc.rt_priority, lc.cpus, lc.lock_memory, lc.gc_freeze)
             ready.set()
             try:
-                self.loop.run(until_s)
-            except BaseException as exc:  # noqa: BLE001 - reported by the supervisor, which exits non-zero
+                loop.run(until_s)
+            except BaseException as exc:  # re-raised; the supervisor reports it and exits non-zero
                 self._loop_error = exc
                 raise
 
@@ -196,7 +196,9 @@ class Daemon:
             if self.lockstep:
                 cmd = Command(CommandKind.PLAN, arg=plan)
                 self._post_and_wait(cmd, timeout_s)
-                return cmd.result, cmd.ok and isinstance(cmd.result, ApplyMove), cmd.reason
+                # a PLAN command's result is what plan() returned
+                result = cast("ApplyMove | str | None", cmd.result)
+                return result, cmd.ok and isinstance(result, ApplyMove), cmd.reason
             pm = plan(self._apply_time_s(attempt))
             if not isinstance(pm, ApplyMove):
                 return pm, False, "" if pm is None else pm
@@ -281,7 +283,7 @@ class Daemon:
                 assert isinstance(pm, ApplyMove)
                 duration = max(t.t_end_s for t in pm.trajectories) - pm.t_apply_s
                 result = TargetResult(True, "", was_moving, duration)
-                t0_ns = getattr(self.loop.clock, "t0_ns", None)  # real time only: simulated time has none
+                t0_ns = getattr(loop.clock, "t0_ns", None)  # real time only: simulated time has none
                 self.outbox.put(Event("accepted", pm.t_apply_s, request.target_id, None,
                                       {"positions_m": dict(request.positions_m), "planned_duration_s": duration,
                                        "replanned": was_moving,

@@ -28,7 +28,8 @@ def _foxglove():
 
 
 class FoxgloveBridge:
-    def __init__(self, axes: Sequence[str], host: str = "127.0.0.1", port: int = 8765, name: str = "hydrotrack") -> None:
+    def __init__(self, axes: Sequence[str], host: str = "127.0.0.1", port: int = 8765,
+                 name: str = "hydrotrack") -> None:
         fg = _foxglove()
         self.context = fg.Context()
         self.axes = tuple(axes)
@@ -37,14 +38,15 @@ class FoxgloveBridge:
         def schema(s: dict):
             return fg.Schema(name=s["title"], encoding="jsonschema", data=json.dumps(s).encode())
 
-        self.axis_channels = {a: fg.Channel(C.axis_topic(a), schema=schema(C.AXIS_SAMPLE_SCHEMA), message_encoding="json",
-                                            context=self.context) for a in self.axes}
-        self.topic_channels = {t: fg.Channel(t, schema=schema(C.SCHEMAS[t]), message_encoding="json", context=self.context)
+        self.axis_channels = {a: fg.Channel(C.axis_topic(a), schema=schema(C.AXIS_SAMPLE_SCHEMA),
+                                            message_encoding="json", context=self.context) for a in self.axes}
+        self.topic_channels = {t: fg.Channel(t, schema=schema(C.SCHEMAS[t]), message_encoding="json",
+                                             context=self.context)
                                for t in (C.EVENTS_TOPIC, C.STATUS_TOPIC, C.FAULTS_TOPIC)}
         self.server = fg.start_server(name=name, host=host, port=port, context=self.context)
         self.port = self.server.port
         self.host = host
-        self.rows = {a: 0 for a in self.axes}
+        self.rows = dict.fromkeys(self.axes, 0)
         self._faults_key: str | None = None
         self._utc0 = 0
 
@@ -60,7 +62,7 @@ class FoxgloveBridge:
             return
         t_s = b.t_s
         msgs = self.messages.encode_block(b.ticks, t_s, b.rows[:, _SKIP:].astype(np.float64), b.first_row)
-        for t, m in zip(t_s.tolist(), msgs):
+        for t, m in zip(t_s.tolist(), msgs, strict=True):
             ch.log(m, log_time=utc0 + round(t * 1e9))
         self.rows[axis] += len(msgs)
 

@@ -29,7 +29,7 @@ class Hub:
         self.period_s = 1.0 / rate_hz
         self._lock = threading.Lock()
         self._pending: dict[str, list] = {a: [] for a in self.axes}  # decimated rows since the last frame
-        self._next_t: dict[str, float] = {a: -1.0 for a in self.axes}
+        self._next_t: dict[str, float] = dict.fromkeys(self.axes, -1.0)
         self._stream: dict[str, int] = {}
         self.latest: dict[str, dict] = {}
         self.status: dict = {}
@@ -60,18 +60,17 @@ class Hub:
                 i = int(np.searchsorted(t, nxt))
             self._next_t[axis] = nxt
             self.latest[axis] = self._row(int(ticks[-1]), float(t[-1]), rows[-1])
+            # status has the full anchor; this until then
             if b.loop_start_utc_ns and (self.anchor is None or
-                                        self.anchor.get("loop_start_utc_ns") != b.loop_start_utc_ns):  # status has the full anchor; this until then
+                                        self.anchor.get("loop_start_utc_ns") != b.loop_start_utc_ns):
                 self.anchor = {"loop_start_utc_ns": b.loop_start_utc_ns, "loop_start_mono_ns": b.loop_start_mono_ns}
 
     @staticmethod
     def _row(tick: int, t_s: float, r) -> dict:
-        d = {f: float(r[j]) for f, j in _IX.items()}
-        d["state"] = int(d["state"])
-        d["state_name"] = C.state_name(d["state"])
-        d["error_m"] = d["desired_position_m"] - d["position_m"]
-        d["tick"], d["t_s"] = tick, t_s
-        return d
+        values = {f: float(r[j]) for f, j in _IX.items()}
+        state = int(values["state"])
+        return {**values, "state": state, "state_name": C.state_name(state),
+                "error_m": values["desired_position_m"] - values["position_m"], "tick": tick, "t_s": t_s}
 
     def on_event(self, ev: dict) -> None:
         with self._lock:

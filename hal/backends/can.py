@@ -37,8 +37,9 @@ A device that reboots (its boot-up message, 0x700 + id with 0x00) faults its axi
 is configured again from the tick, one SDO request per ``read()`` (``hal/canopen/reconfigure.py``:
 the start-up plan again, and the values read at start-up must read the same, else it stays
 faulted); then NMT start and fresh supervision, after which a ``reset`` brings the axis back.
-``counters``: ``device_restarts``, ``device_reconfigured``. Bus-off, a silent bus (real time: no frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device
-answered within ``lockstep_timeout_ms``) and failing transmissions raise ``HalLinkError``. Bounds: see
+``counters``: ``device_restarts``, ``device_reconfigured``. Bus-off, a silent bus (real time: no
+frame for ``bus_silent_ms`` after a SYNC of ours; lockstep: a SYNC that no device answered within
+``lockstep_timeout_ms``) and failing transmissions raise ``HalLinkError``. Bounds: see
 ``hal/canopen/supervision.py``.
 """
 
@@ -56,11 +57,11 @@ import can
 import hal
 from hal.calibration import AxisCalibration
 from hal.canopen import cia408, pdo, startup
-from hal.canopen.reconfigure import Reconfigure, start_frame
 from hal.canopen import options as canopts
 from hal.canopen import protocol as P
 from hal.canopen.cia408 import ValveState
 from hal.canopen.options import CanConfig, DeviceSpec
+from hal.canopen.reconfigure import Reconfigure, start_frame
 from hal.canopen.sdo import PumpedSdoClient
 from hal.canopen.supervision import DeviceWatch
 from hal.errors import HalConfigError, HalLinkError, HalOpenError
@@ -109,8 +110,7 @@ class CanBackend(hal.HalBackend):
         #: the 0x6030 speed value of each axis (m/s) when the position TPDO maps it, else NaN.
         self.velocity_m_per_s = [float("nan")] * n
         # Preallocated frames: one RPDO per valve, the SYNC, our heartbeat.
-        self._rpdo_msgs = tuple(can.Message(arbitration_id=v.rpdo_cob_id, data=bytearray(v.rpdo.dlc),
-                                            is_extended_id=False) for v in self._valve)
+        self._rpdo_msgs = tuple(self._rpdo_frame(v) for v in self._valve)
         self._rpdo_struct = pdo.valve_rpdo_layout().struct
         self._sync_msg = can.Message(arbitration_id=P.SYNC_COB_ID, data=_NO_DATA, is_extended_id=False)
         self._hb_msg = can.Message(arbitration_id=P.HEARTBEAT_BASE + o.master_node_id,
@@ -146,8 +146,8 @@ class CanBackend(hal.HalBackend):
         self._bus_error_window_start_s = 0.0
         self._bus_error_limit = o.bus_error_limit
         self._bus_error_window_s = o.bad_frame_window_ms * 1e-3
-        self.TEXT_BUS_ERRORS = (f"CAN bus errors: {o.bus_error_limit} error frames within {o.bad_frame_window_ms:.0f} ms "
-                                "(wiring, termination, a node at the wrong bit rate)")
+        self.TEXT_BUS_ERRORS = (f"CAN bus errors: {o.bus_error_limit} error frames within "
+                                f"{o.bad_frame_window_ms:.0f} ms (wiring, termination, a node at the wrong bit rate)")
         self._bus_errors = False
         self._lockstep_silent = False  # a lockstep wait after a SYNC got no frame at all
         self._send_failures = 0
@@ -232,19 +232,28 @@ class CanBackend(hal.HalBackend):
         self._running = True
         self._wait_first_pdos()
 
+    @staticmethod
+    def _rpdo_frame(valve: DeviceSpec) -> can.Message:
+        # options.resolve gives every valve its RPDO (as startup.py relies on too)
+        assert valve.rpdo is not None and valve.rpdo_cob_id is not None
+        return can.Message(arbitration_id=valve.rpdo_cob_id, data=bytearray(valve.rpdo.dlc), is_extended_id=False)
+
     def _check_device(self, d: DeviceSpec, results: dict[str, int | float]) -> None:
         k = self.axes.index(d.axis)
         base = f"hal.options.axes.{d.axis}.{d.role}"
         if d.role == "valve":
             want_mA = self.cfg.axis_options(d.axis).valve.rated_current_mA
             have_uA = results.get("rated_current_uA")
-            if want_mA is None and have_uA is None:
-                raise HalOpenError(f"{d.label}: the valve does not report its rated current (0x2001); "
-                                   f"set {base}.rated_current_mA")
             if want_mA is not None and have_uA is not None and abs(have_uA * 1e-3 - want_mA) > 1e-3 * want_mA:
                 raise HalOpenError(f"{d.label}: rated current {have_uA * 1e-3:g} mA (0x2001) but {base}."
                                    f"rated_current_mA = {want_mA:g}")
-            self._rated_A[k] = (want_mA / 1e3) if want_mA is not None else float(have_uA) / 1e6
+            if want_mA is not None:
+                self._rated_A[k] = want_mA / 1e3
+            elif have_uA is not None:
+                self._rated_A[k] = float(have_uA) / 1e6
+            else:
+                raise HalOpenError(f"{d.label}: the valve does not report its rated current (0x2001); "
+                                   f"set {base}.rated_current_mA")
             self.valve_statusword[k] = int(results.get("statusword", 0))
         elif d.role == "position":
             step_nm = int(results["position_step_nm"])
@@ -553,7 +562,7 @@ class CanBackend(hal.HalBackend):
         sw = self.valve_statusword[k]
         state = cia408.state_of(sw)
         if state in cia408.FAULT_STATES:
-            return self._valve_texts[k][state.name]  # type: ignore[union-attr]
+            return self._valve_texts[k][state.name]
         if (self._enabled[k] and state != ValveState.ACTIVE
                 and t_clock - self._enable_since[k] > self.cfg.options.activate_timeout_ms * 1e-3):
             return self._valve_texts[k]["not_active"]
