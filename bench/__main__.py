@@ -43,8 +43,9 @@ def ensure_cyclictest() -> None:
 def main(argv: list[str] | None = None) -> int:
     _load_all()
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
-    p.add_argument("names", nargs="*", metavar="name", help=f"benchmarks to run (default: {', '.join(DEFAULTS)}; by name only: "
-                   f"{', '.join(n for n in BENCHMARKS if n not in DEFAULTS)})")
+    p.add_argument("names", nargs="*", metavar="name",
+                   help=f"benchmarks to run (default: {', '.join(DEFAULTS)}; by name only: "
+                        f"{', '.join(n for n in BENCHMARKS if n not in DEFAULTS)})")
     p.add_argument("--seconds", type=float, default=20.0, help="wall time of each benchmark (default 20)")
     p.add_argument("--busy-wait-us", type=float, default=0.0, help="busy-wait tail of the loop clock")
     p.add_argument("--json", action="store_true", help="print one JSON object {name: figures}")

@@ -26,8 +26,8 @@ def _load_table(as_json: bool) -> dict:
 
     variants = {
         "default (2 axes, INT16 pressures, heartbeats 50 ms)": {},
-        "INT32 pressure PVs (CiA 404 0x9130)": {"axes": {ax: {"p_head": {"format": "int32"}, "p_rod": {"format": "int32"}}
-                                                         for ax in ("x", "y")}},
+        "INT32 pressure PVs (CiA 404 0x9130)": {
+            "axes": {ax: {"p_head": {"format": "int32"}, "p_rod": {"format": "int32"}} for ax in ("x", "y")}},
         "position speed mapped (0x6030)": {"axes": {ax: {"position": {"velocity": True}} for ax in ("x", "y")}},
         "valve status every SYNC": {"valve_status_every_sync": 1},
         "heartbeats every 20 ms": {"heartbeat_ms": 20, "heartbeat_timeout_ms": 60},

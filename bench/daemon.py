@@ -28,25 +28,24 @@ def _report(result: dict, opts: BenchOptions, title: str) -> dict:
 
 @benchmark("loop-idle")
 def loop_idle(opts: BenchOptions) -> dict:
-    from hal import SensorSample
-
     from daemon.config import load_config
+    from daemon.control.axis import AxisControl
     from daemon.loop.latency_test import compare_with_cyclictest
     from daemon.loop.rt import setup_realtime
     from daemon.runtime.loop import AxisSlot
-    from daemon.control.axis import AxisControl
     from daemon.runtime.safety import AxisSafety
-    from hal import AxisCalibration
+    from hal import AxisCalibration, SensorSample
 
     cfg = load_config()
-    slots = [AxisSlot(i, n, AxisControl(n, cfg.axes[n], cfg.sample_period_s), AxisSafety(cfg.axes[n], AxisCalibration()))
+    slots = [AxisSlot(i, n, AxisControl(n, cfg.axes[n], cfg.sample_period_s),
+                      AxisSafety(cfg.axes[n], AxisCalibration()))
              for i, n in enumerate(cfg.axes)]
     samples = [SensorSample(n, 0, 0.0, 6000, 1600, 1900, 0.15, 3.2e6, 3.8e6, True, True, True) for n in cfg.axes]
-    for sl, s in zip(slots, samples):
+    for sl, s in zip(slots, samples, strict=True):
         sl.ctrl.start(s, 0.0)
 
     def compute(t_s: float) -> None:  # what the tick does per axis with a fresh sample
-        for sl, s in zip(slots, samples):
+        for sl, s in zip(slots, samples, strict=True):
             s.seq += 1
             s.t_s = t_s
             sl.safety.check_sensors(s, t_s)
@@ -90,7 +89,8 @@ def loop_emulator(opts: BenchOptions) -> dict:
 
         result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=opts.busy_wait_s, run_slice=run_slice)
         result["emulator"] = {"rt": emu.info.get("rt")}
-    return _report(result, opts, "the daemon loop (2 axes enabled, emulator backend), emulator process in real time beside")
+    return _report(result, opts,
+                   "the daemon loop (2 axes enabled, emulator backend), emulator process in real time beside")
 
 
 def _rss_kib(pid: int) -> int:
@@ -156,9 +156,10 @@ def soak(opts: BenchOptions) -> dict:
     }
     if not opts.as_json:
         w, c = result["wake_latency_us"], result["compute_time_us"]
-        print(f"soak {seconds:.0f} s: {sent} moves, {in_pos} in position, {refused} refused, faults {result['faults']}, "
-              f"end state {st['state']}\n  RSS {rss_start} -> {rss_end} KiB\n  ticks {result['ticks']}, overruns "
-              f"{result['overruns']}, skipped deadlines {result['skipped_deadlines']}, HAL {result['hal_counters']}\n"
+        print(f"soak {seconds:.0f} s: {sent} moves, {in_pos} in position, {refused} refused, "
+              f"faults {result['faults']}, end state {st['state']}\n  RSS {rss_start} -> {rss_end} KiB\n"
+              f"  ticks {result['ticks']}, overruns {result['overruns']}, "
+              f"skipped deadlines {result['skipped_deadlines']}, HAL {result['hal_counters']}\n"
               f"  wake p50 {w['p50_us']} p99 {w['p99_us']} p99.9 {w['p99_9_us']} max {w['max_us']} us; "
               f"compute p50 {c['p50_us']} p99 {c['p99_us']} max {c['max_us']} us", flush=True)
     return result

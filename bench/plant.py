@@ -48,7 +48,6 @@ def integrator(seconds: float = 2.0) -> dict[str, float]:
 
 def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
     import hal
-
     from daemon.config import load_config
     from daemon.loop.clock import LockstepClock
     from daemon.runtime.loop import ControlLoop
@@ -68,7 +67,8 @@ def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
         loop.post(Command(CommandKind.ENABLE))
     loop.tick(clock.wait_next())
     t0 = loop.t_s
-    for slot, x in zip(loop.slots, (0.2, 0.1)):
+    # Not strict: the first two axes get a target; any further configured axis stays where it is.
+    for slot, x in zip(loop.slots, (0.2, 0.1), strict=False):
         slot.ctrl.follow(slot.ctrl.plan(x, t0 + cfg.sample_period_s))
     t_end = t0 + seconds
     n = 0

@@ -249,9 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     lt.set_defaults(func=cmd_latency_test)
 
     from daemon.experiments.cli import add_experiment_parsers
-    from daemon.runtime.cli import add_runtime_parsers
-
     from daemon.net.cli import add_net_parsers
+    from daemon.runtime.cli import add_runtime_parsers
 
     add_experiment_parsers(sub, _add_config, _add_plant)
     add_runtime_parsers(sub, _add_config)
@@ -263,7 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "--packaged prints the directory of the packaged files (default configs, "
                                     "EDS files, the systemd unit).",
                         epilog="examples:\n  hydrotrack config-path\n"
-                               "  hydrotrack check-config \"$(hydrotrack config-path --packaged)/hardware.example.toml\"")
+                               "  hydrotrack check-config "
+                               "\"$(hydrotrack config-path --packaged)/hardware.example.toml\"")
     _add_config(cp)
     cp.add_argument("--packaged", action="store_true", help="print the packaged config directory instead")
     cp.add_argument("--path-only", dest="quiet_origin", action="store_true",

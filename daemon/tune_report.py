@@ -57,7 +57,8 @@ def format_certificate(name: str, cert: dict[str, object]) -> list[str]:
         lines.append(f"    {'|v| m/s':>8s} {'delay':>5s} {'worst |z|':>10s} {'at Hz':>6s} {'x m':>6s} "
                      f"{'GM dB':>7s} {'PM deg':>7s}  {'p-level |z|':>11s}")
         for r in c["by_speed_and_delay"]:
-            flag = "" if r["radius"] <= c["radius_limit"] else "  <-- unstable" if r["radius"] >= 1.0 else "  <-- no margin"
+            flag = ("" if r["radius"] <= c["radius_limit"]
+                    else "  <-- unstable" if r["radius"] >= 1.0 else "  <-- no margin")
             lvl = r["pressure_level_radius"]
             lines.append(f"    {abs(r['velocity_m_per_s']):8.2f} {r['delay_samples']:5d} {r['radius']:10.4f} "
                          f"{r['pole_Hz']:6.0f} {r['position_m']:6.3f} {r['gain_margin_dB']:7.1f} "
@@ -150,14 +151,16 @@ def format_proposal(report: dict[str, object]) -> str:
         if k is not None:
             lines.append(f"  friction observer gain k (eq. 8), convergence test ({r['sources']['convergence']}):")
             lines.append(f"    measured {k['measured_time_to_fraction_s'] * 1e3:.1f} ms to "
-                         f"{100 * (k['fraction'] or 0.0067):.2f} % against eq. 12's {k['predicted_time_to_fraction_s'] * 1e3:.1f} ms "
+                         f"{100 * (k['fraction'] or 0.0067):.2f} % against eq. 12's "
+                         f"{k['predicted_time_to_fraction_s'] * 1e3:.1f} ms "
                          f"(desired velocity, eq. 21): x{k['measured_over_predicted']:.3f}")
             lines.append(f"    eq. 14 for a pole of {k['target_pole_rad_s']:.0f} rad/s on the design move: "
                          f"k = {k['eq14_design']:.5g}; corrected by the measured ratio: "
                          f"{k['eq14_design'] * k['measured_over_predicted']:.5g}"
                          + (f"; capped at {k['euler_cap']:.5g} (Euler step gain 1 at the design move's peak speed)"
                             if k["capped"] else ""))
-            lines.append(f"    proposed k = {k['proposed']:.5g} (in use {k['in_use']:.5g}, mu {k['friction_exponent']:g})")
+            lines.append(f"    proposed k = {k['proposed']:.5g} (in use {k['in_use']:.5g}, "
+                         f"mu {k['friction_exponent']:g})")
         lines.append(f"  for the config ([axes.{name}.*] or [axis_defaults.*]):")
         if th is not None and th["proposed_mA"] is not None:
             lines.append(f"    [axes.{name}.controller]\n    threshold_current_mA = {th['proposed_mA']:.3f}")

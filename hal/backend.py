@@ -150,7 +150,9 @@ class HalBackend(ABC):
         """Per axis, the emulated plant's own known condition ("" when none, always on a machine)."""
         return self._no_faults
 
-    def reset_faults(self) -> None:
+    # An optional capability with a harmless default (a backend without latched faults needs no
+    # override), so deliberately not abstract.
+    def reset_faults(self) -> None:  # noqa: B027
         """Ask the devices to clear their latched faults (off the tick). Default: nothing latched."""
 
     def status(self) -> Mapping[str, Any]:

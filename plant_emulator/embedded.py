@@ -82,7 +82,7 @@ def parse_embedded_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
     stroke = params.cylinder.stroke_m
     errors = [(f"{_PREFIX}.initial_position_m" + (f".{ax}" if isinstance(ip, dict) else ""),
                f"initial_position_m {x} outside the stroke [0, {stroke}] of the plant")
-              for ax, x in zip(axes, positions) if x is not None and not 0.0 <= x <= stroke]
+              for ax, x in zip(axes, positions, strict=True) if x is not None and not 0.0 <= x <= stroke]
     if errors:
         raise bad(list(dict.fromkeys(errors)))
     seed = params.seed if o.seed is None else o.seed
@@ -124,7 +124,7 @@ class EmbeddedBackend(hal.HalBackend):
         self._currents = [0.0] * len(self.axes)
         self.is_open = True
         self._safe = False
-        for plant, sample in zip(self.plants, self._samples):
+        for plant, sample in zip(self.plants, self._samples, strict=True):
             self._fill(plant, sample)
 
     @staticmethod
@@ -183,7 +183,7 @@ class EmbeddedBackend(hal.HalBackend):
         return self._truth
 
     def _fill_truth(self) -> None:
-        for plant, t, s in zip(self.plants, self._truth, self._samples):
+        for plant, t, s in zip(self.plants, self._truth, self._samples, strict=True):
             t.seq, t.t_s = s.seq, plant.time_s
             t.position_m, t.velocity_m_per_s = plant.position_m, plant.velocity_m_per_s
             t.acceleration_m_per_s2, t.friction_N, t.spool = plant.acceleration_m_per_s2, plant.friction_N, plant.spool

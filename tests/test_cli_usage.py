@@ -273,7 +273,8 @@ def test_without_matplotlib_the_experiment_writes_its_data_and_says_how_to_get_p
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises ImportError
     monkeypatch.setattr(daemon.extras, "_warned", set())
     short = tmp_path / "short.toml"
-    short.write_text("[experiments.compare]\ndistance_m = 0.01\nduration_s = 0.2\nhold_before_s = 0.05\nhold_after_s = 0.2\n")
+    short.write_text("[experiments.compare]\ndistance_m = 0.01\nduration_s = 0.2\n"
+                     "hold_before_s = 0.05\nhold_after_s = 0.2\n")
     assert main(["experiment", "compare", "--config", str(short), "--json", "--out", str(tmp_path / "o")]) == 0
     cap = capsys.readouterr()
     json.loads(cap.out)

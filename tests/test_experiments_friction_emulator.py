@@ -77,7 +77,9 @@ def test_refuses_a_faulted_axis_on_the_emulator(cfg):
         request(proc.host, proc.port, "fault", 2.0, kind="dropout", axis="x")
         ecfg = cfg.model_copy(update={"hal": Hal(backend="emulator", options={
             "host": proc.host, "port": proc.port, "lockstep": True, "timeout_ms": 2000.0})})
-        with pytest.raises(ExperimentRefused, match=r"axis x is faulted \(position sensor implausible: the sensor flags its reading invalid"):
+        with pytest.raises(ExperimentRefused,
+                           match=r"axis x is faulted \(position sensor implausible: "
+                                 r"the sensor flags its reading invalid"):
             OF.run(ecfg, ecfg.experiments.observer, "emulator", quiet=True)
         request(proc.host, proc.port, "clear", 2.0)
         request(proc.host, proc.port, "fault", 2.0, kind="supply_loss", axis="x")

@@ -37,8 +37,9 @@ def test_shipped_gains_are_certified(config, kind):
         cert = certify(cfg, name, control_gains(axis, kind, cfg.sample_period_s), with_margins=False)
         if not cert.ok:
             w = cert.worst
-            failures.append(f"{name}: worst |z| {w.radius:.4f} at {w.velocity_m_per_s:+.2f} m/s, x {w.position_m:.3f} m, "
-                            f"delay {w.delay_samples}; lap-free hold {cert.ripple.position_pp_m * 1e3:.3f} mm p-p")
+            failures.append(f"{name}: worst |z| {w.radius:.4f} at {w.velocity_m_per_s:+.2f} m/s, "
+                            f"x {w.position_m:.3f} m, delay {w.delay_samples}; "
+                            f"lap-free hold {cert.ripple.position_pp_m * 1e3:.3f} mm p-p")
     assert not failures, failures
 
 

@@ -111,7 +111,8 @@ def test_every_command_works_from_another_directory(installed, tmp_path):
 
     # $HYDROTRACK_CONFIG picks the config: a shorter compare move keeps this quick
     short = tmp_path / "short.toml"
-    short.write_text("[experiments.compare]\ndistance_m = 0.01\nduration_s = 0.2\nhold_before_s = 0.05\nhold_after_s = 0.2\n")
+    short.write_text("[experiments.compare]\ndistance_m = 0.01\nduration_s = 0.2\n"
+                     "hold_before_s = 0.05\nhold_after_s = 0.2\n")
     r = _run([ht, "experiment", "compare", "--json"], elsewhere, {**env, "HYDROTRACK_CONFIG": str(short)})
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)

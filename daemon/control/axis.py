@@ -7,13 +7,12 @@ internal signal stays readable as an attribute for telemetry.
 
 from __future__ import annotations
 
-from hal import SensorSample
-
 from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
 from daemon.control.observer import CombinedObserver
 from daemon.control.trajectory import MoveLimits, Trajectory, plan_move, plan_stop
+from hal import SensorSample
 
 
 class AxisControl:

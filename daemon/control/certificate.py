@@ -85,9 +85,8 @@ class Certificate:
 
 def plant_params_for(cfg: DaemonConfig, plant_set: Sequence[str] = ()):
     """The plant the config's backend runs (its ``plant_config`` and ``plant_set`` options) + overrides."""
-    from plant_emulator.params import load_plant_params
-
     import hal
+    from plant_emulator.params import load_plant_params
 
     opts = hal.plant_options(cfg.hal.backend, cfg.hal.options)
     extra = opts.get("plant_set") or []
@@ -153,9 +152,8 @@ def certify(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: S
     cert = certify_linear(axis, gains, plant_params_for(cfg, plant_set), cfg.sample_period_s,
                           with_margins=with_margins, **kw)
     if limit_cycle:
-        from daemon.control.limit_cycle import hold_ripple
-
         import hal
+        from daemon.control.limit_cycle import hold_ripple
 
         extra = list(hal.plant_options(cfg.hal.backend, cfg.hal.options).get("plant_set") or [])
         cert = replace(cert, ripple=hold_ripple(cfg, axis_name, gains, extra + list(plant_set)))

@@ -18,11 +18,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import hal
-from hal import ValveCommand
-
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControlGains
+from hal import ValveCommand
 
 NO_DEADBAND = ("valve.lap_fraction=0", "valve.hysteresis_fraction=0")
 
@@ -55,7 +54,7 @@ def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_se
         ctl = axes[idx]
         ctl.set_gains(gains)
         cmds = [ValveCommand(n) for n in cfg.axes]
-        for a, s in zip(axes, backend.read()):
+        for a, s in zip(axes, backend.read(), strict=True):
             a.start(s, s.t_s)
         ctl.move_to(start_m + step_m, backend.read()[idx].t_s, step_s)
         n = int(round((step_s + hold_s) / dt))
@@ -65,9 +64,9 @@ def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_se
         queue = [[0.0] * len(axes) for _ in range(delay_samples)]
         for k in range(n):
             ss = backend.read()
-            computed = [a.step(s, s.t_s) for a, s in zip(axes, ss)]
+            computed = [a.step(s, s.t_s) for a, s in zip(axes, ss, strict=True)]
             queue.append(computed)
-            for c, i in zip(cmds, queue.pop(0)):
+            for c, i in zip(cmds, queue.pop(0), strict=True):
                 c.current_A = i
                 c.enable = True
                 c.seq += 1

@@ -75,7 +75,8 @@ SPECS: dict[str, _Spec] = {
     "quasistatic": _Spec("quasistatic", "daemon.experiments.quasistatic",
                          "open-loop quasi-static friction test: deadband, breakaway, i_th, hysteresis (Figs. 7-9)"),
     "observer-offline": _Spec("observer", "daemon.experiments.observer_offline",
-                              "P control on a sinusoid, Friedland-Park observer off-line: Coulomb friction (Figs. 10-11)"),
+                              "P control on a sinusoid, Friedland-Park observer off-line: "
+                              "Coulomb friction (Figs. 10-11)"),
     "convergence": _Spec("convergence", "daemon.experiments.convergence",
                          "reset the friction estimate mid-run; decay against eq. 12, pole of eq. 14 (Fig. 12)"),
     "observer-online": _Spec("observer", "daemon.experiments.observer_online",

@@ -124,16 +124,21 @@ def format_summary(s: dict[str, object]) -> str:
     def ms(v):
         return f"{v * 1e3:8.1f} ms" if v is not None else "   never"
 
-    lines = [f"convergence, axis {s['axis']} (HAL {s['hal']}): k {o['friction_gain']:.4g}, mu {o['friction_exponent']:.2f}, "
-             f"M {o['mass_kg']:.1f} kg; estimate {s['estimate_before_reset_N']:.1f} N reset to "
+    lines = [f"convergence, axis {s['axis']} (HAL {s['hal']}): k {o['friction_gain']:.4g}, "
+             f"mu {o['friction_exponent']:.2f}, M {o['mass_kg']:.1f} kg; "
+             f"estimate {s['estimate_before_reset_N']:.1f} N reset to "
              f"{s['settings']['reset_value_N']:.1f} N at t = {s['reset_at_s']:.3f} s",
              f"  time to {100 * s['fraction']:.2f} % of the initial error:",
              f"    measured (reset observer against the un-reset one)   {ms(s['measured_time_to_fraction_s'])}",
-             f"    predicted, eq. 12 with the desired velocity (eq. 21) {ms(s['predicted_time_to_fraction_s'])}",
-             f"    predicted, eq. 12 with the live velocity estimate    {ms(s['predicted_time_to_fraction_live_velocity_s'])}",
-             f"    predicted, eq. 12 with the off-line velocity         {ms(s['predicted_time_to_fraction_offline_velocity_s'])}",
+             f"    predicted, eq. 12 with the desired velocity (eq. 21) "
+             f"{ms(s['predicted_time_to_fraction_s'])}",
+             f"    predicted, eq. 12 with the live velocity estimate    "
+             f"{ms(s['predicted_time_to_fraction_live_velocity_s'])}",
+             f"    predicted, eq. 12 with the off-line velocity         "
+             f"{ms(s['predicted_time_to_fraction_offline_velocity_s'])}",
              f"    eq. 14: pole {s['eq14_pole_rad_s']:.1f} rad/s (desired velocity), time "
-             f"{ms(s['eq14_time_to_fraction_s']).strip()}; with the live velocity {s['eq14_pole_live_velocity_rad_s']:.1f} rad/s"]
+             f"{ms(s['eq14_time_to_fraction_s']).strip()}; "
+             f"with the live velocity {s['eq14_pole_live_velocity_rad_s']:.1f} rad/s"]
     if s["measured_over_predicted"] is not None:
         lines.append(f"  measured / predicted: {s['measured_over_predicted']:.3f}")
     if "rms_error_vs_true_friction_N" in s:

@@ -2,6 +2,7 @@
 the callers of this name until the layout pass retires it. New code imports ``plant_emulator.process``
 or, better, opens its backend with ``hal.open_backend(..., {"spawn": ...})``."""
 
+from hal import PLANT_OPTIONS  # noqa: F401
 from plant_emulator.process import (  # noqa: F401
     LOOPBACK,
     EmulatorProcess,
@@ -11,4 +12,3 @@ from plant_emulator.process import (  # noqa: F401
     server_args,
     started,
 )
-from hal import PLANT_OPTIONS  # noqa: F401

@@ -109,7 +109,7 @@ def hysteresis_width_N(velocity_m_per_s: np.ndarray, friction_N: np.ndarray, dir
     peak = float(speed[moving].max())
     edges = np.linspace(band[0] * peak, band[1] * peak, bins + 1)
     gaps, centres = [], []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         sel = moving & (speed >= lo) & (speed < hi)
         up, down = sel & rising, sel & ~rising
         if np.count_nonzero(up) >= min_per_bin and np.count_nonzero(down) >= min_per_bin:

@@ -29,7 +29,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import hal
-
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
@@ -133,7 +132,7 @@ def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str | None = None,
                 res = pool.map(_evaluate, args)
         else:
             res = [_evaluate(a) for a in args]
-        for p, c in zip(todo, res):
+        for p, c in zip(todo, res, strict=True):
             seen[p] = c
             if progress:
                 progress(c)

@@ -63,7 +63,8 @@ def _cfg_for(cfg: DaemonConfig, s: NearLimitExperiment) -> DaemonConfig:
 
 
 def run(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, plant_set: Sequence[str] = (),
-        quiet: bool = False, realtime: bool = False) -> tuple[dict[ControllerKind, ControllerRun], MovePlan, dict[str, float]]:
+        quiet: bool = False, realtime: bool = False
+        ) -> tuple[dict[ControllerKind, ControllerRun], MovePlan, dict[str, float]]:
     mplan, info = plan(cfg, s)
     ncfg = _cfg_for(cfg, s)
     runs: dict[ControllerKind, ControllerRun] = {}
@@ -110,11 +111,13 @@ def format_summary(sm: dict[str, object]) -> str:
              f"{mv['target_m'] * 1e3:.2f} mm in {mv['duration_s']:.3f} s (the compare move takes "
              f"{mv['compare_duration_s']:.3f} s; the limits need >= {mv['shortest_duration_s']:.3f} s), "
              f"peak {mv['peak_velocity_m_per_s']:.3f} m/s",
-             format_table({"pd": sm["pd"], "afc": sm["afc"], "ratio_pos": sm["ratio_pos"], "ratio_vel": sm["ratio_vel"]})]
+             format_table({"pd": sm["pd"], "afc": sm["afc"],
+                           "ratio_pos": sm["ratio_pos"], "ratio_vel": sm["ratio_vel"]})]
     for k in ("pd", "afc"):
         d = sm[k]
         lines.append(f"  {k.upper()}: closest to the soft limits {d['closest_to_lower_soft_limit_m'] * 1e3:.3f} / "
-                     f"{d['closest_to_upper_soft_limit_m'] * 1e3:.3f} mm (stroke ends {d['closest_to_stroke_ends_m'] * 1e3:.2f} mm)"
+                     f"{d['closest_to_upper_soft_limit_m'] * 1e3:.3f} mm "
+                     f"(stroke ends {d['closest_to_stroke_ends_m'] * 1e3:.2f} mm)"
                      f"{'  ** left the soft limits' if d['left_soft_limits'] else ''}, current at its limit "
                      f"{100 * d['saturated_fraction']:.1f} % of the time")
     return "\n".join(lines)

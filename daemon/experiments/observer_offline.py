@@ -155,8 +155,8 @@ def analyse(r: SinusoidRun, est: dict[str, np.ndarray] | None = None) -> dict[st
 
 def format_summary(s: dict[str, object]) -> str:
     o = s["observer"]
-    lines = [f"observer-offline, axis {s['axis']} (HAL {s['hal']}): Friedland-Park off-line, k {o['friction_gain']:.4g}, "
-             f"mu {o['friction_exponent']:.2f}, M {o['mass_kg']:.1f} kg"]
+    lines = [f"observer-offline, axis {s['axis']} (HAL {s['hal']}): Friedland-Park off-line, "
+             f"k {o['friction_gain']:.4g}, mu {o['friction_exponent']:.2f}, M {o['mass_kg']:.1f} kg"]
     tr = s.get("truth") or {}
     lines.append(f"  {'':40s}{'measured':>11s}{'truth':>11s}{'error':>9s}")
     for name in ("positive", "negative"):

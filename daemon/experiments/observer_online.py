@@ -88,9 +88,12 @@ def format_summary(s: dict[str, object]) -> str:
     if "truth" in s:
         t = s["truth"]
         lines += [f"  against the truth: velocity RMS live {t['rms_velocity_live_m_per_s'] * 1e3:.2f} mm/s "
-                  f"(lag {t['velocity_lag_live_s'] * 1e3:.0f} ms), off-line {t['rms_velocity_offline_m_per_s'] * 1e3:.2f} mm/s",
-                  f"    friction RMS live {t['rms_friction_live_N']:.1f} N (sliding {t['rms_friction_live_sliding_N']:.1f} N, "
-                  f"net with eq. 16 {t['rms_net_friction_live_N']:.1f} N), off-line {t['rms_friction_offline_N']:.1f} N",
+                  f"(lag {t['velocity_lag_live_s'] * 1e3:.0f} ms), "
+                  f"off-line {t['rms_velocity_offline_m_per_s'] * 1e3:.2f} mm/s",
+                  f"    friction RMS live {t['rms_friction_live_N']:.1f} N "
+                  f"(sliding {t['rms_friction_live_sliding_N']:.1f} N, "
+                  f"net with eq. 16 {t['rms_net_friction_live_N']:.1f} N), "
+                  f"off-line {t['rms_friction_offline_N']:.1f} N",
                   f"    acceleration (eq. 18) RMS error {t['rms_acceleration_live_m_per_s2']:.3f} m/s^2 "
                   f"(true acceleration RMS {t['rms_true_acceleration_m_per_s2']:.3f} m/s^2)"]
     return "\n".join(lines)

@@ -302,7 +302,8 @@ def observer_online_plots(r, off: dict, summary: dict, out: Path) -> list[Path]:
         if r.has_truth:
             a_v.plot(t[sel], sig["true_v"][sel] * 1e3, label="true", **_truth_style())
             a_f.plot(t[sel], sig["true_friction"][sel], label="true friction", **_truth_style())
-        a_v.plot(t[sel], sig["v_hat"][sel] * 1e3, lw=0.7, color="C1", label=f"on-line, k_v = {o.velocity_gain_rad_s:.0f} rad/s")
+        a_v.plot(t[sel], sig["v_hat"][sel] * 1e3, lw=0.7, color="C1",
+                 label=f"on-line, k_v = {o.velocity_gain_rad_s:.0f} rad/s")
         a_v.plot(t[sel], off["v"][sel] * 1e3, "--", lw=0.9, color="C0", label="off-line")
         a_f.plot(t[sel], sig["f_coulomb_hat"][sel], lw=0.7, color="C1", label="on-line (modified observer)")
         a_f.plot(t[sel], off["f_coulomb"][sel], "--", lw=0.9, color="C0", label="off-line Friedland-Park")

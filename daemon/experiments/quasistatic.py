@@ -48,9 +48,9 @@ from daemon.experiments.session import (
     experiment_session,
     require_inside,
 )
-from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
-from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
+from daemon.runtime.mailbox import Command, CommandKind
+from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
 
 COLUMNS = {
     "t": "s", "current": "A", "x": "m", "p_head": "Pa", "p_rod": "Pa", "f_applied": "N",
@@ -246,7 +246,8 @@ def _direction(sign: int, i0: int, i1: int, t: np.ndarray, cur: np.ndarray, x: n
     moved = np.flatnonzero(sign * (xs - xs[0]) > gross_m)
     res: dict[str, object] = {"rest_position_m": float(xs[0]), "moved": bool(moved.size)}
     if moved.size == 0:
-        res.update(threshold_current_A=None, note="no motion in this half-cycle: the threshold lies above the amplitude")
+        res.update(threshold_current_A=None,
+                   note="no motion in this half-cycle: the threshold lies above the amplitude")
         return res
     k_gross = int(moved[0])
     slow = np.flatnonzero(sign * vs[:k_gross] <= onset_v)

@@ -6,10 +6,11 @@ starts and ends at rest at c - A. Control: i = K_p (x_d - x), a deliberately low
 "to observe these phenomena more clearly": lag, flat peaks at reversals, dynamic friction).
 
 It runs through the daemon's control loop (``session``): the axis follows the sinusoid as a reference
-handed to the loop, under the loop's supervision. While it runs, the combined observer (velocity filter k_v, Friedland-Park k and mu, static-friction
-interpolation D_v; eqs. 7-18) runs live on every sample, and a second, identical observer beside it
-on the same samples. The convergence experiment resets the first one's friction estimate mid-run;
-the second is the reference it must converge back to (eq. 11 then governs their difference).
+handed to the loop, under the loop's supervision. While it runs, the combined observer (velocity
+filter k_v, Friedland-Park k and mu, static-friction interpolation D_v; eqs. 7-18) runs live on
+every sample, and a second, identical observer beside it on the same samples. The convergence
+experiment resets the first one's friction estimate mid-run; the second is the reference it must
+converge back to (eq. 11 then governs their difference).
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.gains import observer_params
 from daemon.control.observer import CombinedObserver, ObserverParams
 from daemon.experiments.session import ExperimentRefused, Progress, experiment_session, require_inside
-from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
+from daemon.runtime.mailbox import Command, CommandKind
 
 MA = 1e-3
 #: Why the sinusoid experiments need lockstep: they read the live observer between ticks.
@@ -151,7 +152,6 @@ def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequ
     axis = cfg.axes[s.axis]
     dt = cfg.sample_period_s
     params = experiment_observer_params(cfg, s)
-    a_h, a_r = axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2
     lead = int(round(0.2 / dt))  # rows at rest before the sinusoid: the observers' initial state
     n_move = int(round(s.cycles * s.period_s / dt))
     n = lead + n_move + int(round(hold_after_s / dt))

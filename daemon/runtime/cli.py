@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import hal
-
 from daemon.config import ConfigError, check_config, load_config
 from daemon.config_locate import locate_config
 from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
@@ -46,8 +45,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return _print_config_error(exc)
     from daemon.runtime.control_socket import default_socket_path
-    from daemon.runtime.daemon import Daemon, DaemonError
-    from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir, instance_keys
+    from daemon.runtime.daemon import Daemon
+    from daemon.runtime.instance_lock import InstanceLock, default_lock_dir, instance_keys
     from daemon.runtime.script import ScriptError, load_script
     from daemon.service.logging import configure_logging, get_logger
     from daemon.service.sdnotify import Notifier
@@ -109,11 +108,10 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
                 take_lock: Callable, lock_dir: Path) -> int:
     from daemon.runtime.control_socket import ControlServer
     from daemon.runtime.daemon import DaemonError
+    from daemon.runtime.instance_lock import InstanceLockError
     from daemon.runtime.recorder import CsvRecorder
     from daemon.runtime.script import ScriptRunner
     from daemon.runtime.supervisor import Supervisor
-
-    from daemon.runtime.instance_lock import InstanceLockError
 
     try:
         daemon.open(before_open=take_lock)

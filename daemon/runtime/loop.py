@@ -31,19 +31,17 @@ import time
 from collections import deque
 from collections.abc import Sequence
 
-from hal import HalBackend, HalError, ValveCommand
-
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
 from daemon.loop.anchor import anchor_for
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
-from daemon.runtime.faults import (NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode,
-                                     fault_message)
+from daemon.runtime.faults import NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode, fault_message
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
 from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS, TelemetryRing
+from hal import HalBackend, HalError, ValveCommand
 
 _INIT, _DISABLED, _ENABLED, _MOVING, _FAULT = (int(s) for s in AxisState)
 _N_AXIS_FIELDS = len(AXIS_FIELDS)
@@ -361,7 +359,7 @@ class ControlLoop:
                 pm.finish(False, f"axis {slots[idx].name} runs open loop: it follows no reference")
                 return
         t_end = t_s
-        for idx, traj in zip(pm.axes, pm.trajectories):
+        for idx, traj in zip(pm.axes, pm.trajectories, strict=True):
             slot = slots[idx]
             if pm.serial and slot.serial != pm.serial:
                 self._abort_target(slot, int(AbortReason.SUPERSEDED), t_s)

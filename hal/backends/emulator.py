@@ -26,16 +26,16 @@ import dataclasses
 import itertools
 import select
 import socket
-from dataclasses import dataclass
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 import hal
 from hal import wire
 from hal.calibration import AxisCalibration
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
 from hal.errors import HalConfigError, HalLinkError, HalOpenError, HalOptionsError
 from hal.options import option_errors
 from hal.sample import SensorSample, ValveCommand
