@@ -97,13 +97,15 @@ class TruthFeed:
     def sync(self, t_s: float) -> None:
         want_ns = round(t_s * 1e9)
         deadline = time.monotonic() + self.timeout_s
+        sock = self._sock
+        assert sock is not None
         while self._t_ns != want_ns:
             if self._take():
                 continue
             left = deadline - time.monotonic()
             if left <= 0:
                 raise HalLinkError(f"no TRUTH frame for t = {t_s:.3f} s within {self.timeout_s:.1f} s")
-            select.select([self._sock], [], [], left)
+            select.select([sock], [], [], left)
 
     def close(self) -> None:
         if self._sock is not None:

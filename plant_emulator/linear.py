@@ -156,7 +156,8 @@ def linearise(params: PlantParams, position_m: float, velocity_m_per_s: float,
         steps[IV] = min(steps[IV], 1e-3 * abs(op.velocity_m_per_s))
 
     def f(state: list[float], u: float) -> np.ndarray:
-        return np.array(plant._rates(*state, u))
+        x, v, ph, pr, xs, vs, z, fh, fr = state  # the order of AxisPlant._rates's arguments
+        return np.array(plant._rates(x, v, ph, pr, xs, vs, z, fh, fr, u))
 
     a = np.empty((n, n))
     for j in range(n):

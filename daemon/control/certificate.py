@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from daemon.config import AxisConfig, DaemonConfig
 from daemon.control.controllers import ControlGains
 from daemon.control.gains import observer_params
 from daemon.control.loop_model import frequency_grid, loop_model, margins
+
+if TYPE_CHECKING:  # limit_cycle opens a plant through the HAL: imported where the run is made
+    from daemon.control.limit_cycle import HoldRipple
 
 RADIUS_LIMIT = 0.99
 DELAYS = (0, 1, 2)
@@ -55,7 +59,7 @@ class Certificate:
     gains: ControlGains
     rows: tuple[PointResult, ...]
     radius_limit: float
-    ripple: object | None = None  # limit_cycle.HoldRipple, when the run was made
+    ripple: HoldRipple | None = None  # when the run was made
     skipped: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -132,7 +136,7 @@ def certify_linear(axis: AxisConfig, gains: ControlGains, plant_params, sample_p
             modes = lm.modes()  # one eigen-decomposition per loop
             w = max((m for m, level in modes if not level), key=abs)
             level = [abs(m) for m, is_level in modes if is_level]
-            if with_margins:
+            if grid is not None:  # with_margins
                 mg = margins(grid, lm.return_ratio(grid))
                 gm, gmf, pm, pmf = mg.gain_margin_dB, mg.gain_crossing_Hz, mg.phase_margin_deg, mg.phase_crossing_Hz
             else:

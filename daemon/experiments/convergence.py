@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from daemon.control.observer import friction_pole_rad_s
 from daemon.experiments.friction_id import rms, time_to_fraction
 from daemon.experiments.offline import lowpass_derivative
 from daemon.experiments.session import ExperimentRefused
-from daemon.experiments.sine_run import SinusoidRun, summary_head
+from daemon.experiments.sine_run import SinusoidRun, SummaryHead, summary_head
 from daemon.experiments.sine_run import run as run_sinusoid
 
 
@@ -71,7 +72,32 @@ def decay_curves(r: SinusoidRun) -> dict[str, np.ndarray]:
     }
 
 
-def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict[str, object]:
+class ConvergenceErrors(TypedDict):
+    before_reset: float
+    after_convergence: float | None
+    reference_observer_same_span: float | None
+
+
+class ConvergenceSummary(SummaryHead):
+    """The JSON summary of ``experiment convergence``, which ``tune --from DIR`` reads back."""
+    reset_at_s: float
+    estimate_before_reset_N: float
+    initial_error_N: float
+    fraction: float
+    measured_time_to_fraction_s: float | None
+    predicted_time_to_fraction_s: float | None
+    predicted_time_to_fraction_live_velocity_s: float | None
+    predicted_time_to_fraction_offline_velocity_s: float | None
+    measured_over_predicted: float | None
+    eq14_pole_rad_s: float
+    eq14_pole_live_velocity_rad_s: float
+    eq14_time_to_fraction_s: float | None
+    measured_mean_rate_rad_s: float | None
+    has_truth: bool
+    rms_error_vs_true_friction_N: NotRequired[ConvergenceErrors]  # when the backend reports the truth
+
+
+def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> ConvergenceSummary:
     s: ConvergenceExperiment = r.settings  # type: ignore[assignment]
     c = curves or decay_curves(r)
     sig, p = r.signals, r.observer
@@ -86,7 +112,7 @@ def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict
     ln = math.log(1.0 / frac)
     k = r.reset_index
     assert k is not None
-    summary: dict[str, object] = {
+    summary: ConvergenceSummary = {
         **summary_head(r, "convergence"),
         "reset_at_s": float(sig["t"][k]),
         "estimate_before_reset_N": float(sig["coulomb_param_ref"][k]),
@@ -118,7 +144,7 @@ def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict
     return summary
 
 
-def format_summary(s: dict[str, object]) -> str:
+def format_summary(s: ConvergenceSummary) -> str:
     o = s["observer"]
 
     def ms(v):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TypedDict
 
 import numpy as np
 
@@ -89,9 +90,18 @@ def sliding_fit(speed_m_per_s: np.ndarray, friction_N: np.ndarray, min_speed_m_p
                       float(s[sel].min()), float(s[sel].max()))
 
 
+class HysteresisWidth(TypedDict):
+    """``hysteresis_width_N``'s result, as the summaries write it."""
+    mean_N: float
+    max_N: float
+    signed_mean_N: float
+    bins: int
+    speed_band_m_per_s: list[float]  # [lowest, highest] speed binned
+
+
 def hysteresis_width_N(velocity_m_per_s: np.ndarray, friction_N: np.ndarray, direction: int,
                        dt_s: float, bins: int = 12, band: tuple[float, float] = (0.15, 0.85),
-                       min_per_bin: int = 20) -> dict[str, float] | None:
+                       min_per_bin: int = 20) -> HysteresisWidth | None:
     """Mean and largest gap between the accelerating (|v| rising) and decelerating branches.
 
     Over the samples moving in ``direction`` (+1/-1), speeds between ``band`` fractions of the peak

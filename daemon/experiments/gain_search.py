@@ -144,14 +144,14 @@ def search(cfg: DaemonConfig, kind: ControllerKind, hal_name: str | None = None,
     for _ in range(refine_steps):
         improved = True
         while improved:
-            pts = []
+            pts: list[tuple[float, float, float]] = []
             g = list(best.gains_mA)
             for i in range(n_gains):
                 for sgn in (1.0, -1.0):
                     q = list(g)
                     # A zero gain (K2 = 0) is explored additively from a small value.
                     q[i] = q[i] * math.exp(sgn * step) if q[i] > 0 else (5.0 if sgn > 0 else 0.0)
-                    pts.append(tuple(round(v, 4) for v in q))
+                    pts.append((round(q[0], 4), round(q[1], 4), round(q[2], 4)))  # k3 = 0 for PD
             run(pts)
             new = min(seen.values(), key=lambda c: c.score)
             improved = new.score < best.score

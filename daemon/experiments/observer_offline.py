@@ -21,14 +21,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
 from daemon.config import DaemonConfig, SinusoidExperiment
 from daemon.control.metrics import lag_compensated_rms
-from daemon.experiments.friction_id import friedland_park_offline, hysteresis_width_N, rms, sliding_fit
+from daemon.experiments.friction_id import (
+    HysteresisWidth,
+    friedland_park_offline,
+    hysteresis_width_N,
+    rms,
+    sliding_fit,
+)
 from daemon.experiments.offline import lowpass_derivative, lowpass_zero_phase
-from daemon.experiments.sine_run import SinusoidRun, summary_head
+from daemon.experiments.sine_run import SinusoidRun, SummaryHead, summary_head
 from daemon.experiments.sine_run import run as run_sinusoid
 
 
@@ -85,8 +92,48 @@ def sign_changes_per_reversal(velocity_m_per_s: np.ndarray, r: SinusoidRun, wind
     return float(np.mean(counts))
 
 
-def _per_direction(v: np.ndarray, f: np.ndarray, mask: np.ndarray, min_speed: float) -> dict[str, object]:
-    out = {}
+# Per direction of motion, keyed "positive" and "negative": a sliding fit (SlidingFit.as_dict) or
+# None where too few samples moved that way fast enough.
+Fits = dict[str, dict[str, float] | None]
+ByDirection = dict[str, float | None]  # keyed "positive" and "negative"; None: no such samples
+
+
+class OfflineTruth(TypedDict):
+    coulomb_by_direction_N: ByDirection
+    viscous_by_direction_N_s_per_m: ByDirection
+    sliding_fits: Fits
+    friction_level_at_speed_by_direction_N: ByDirection
+
+
+class OfflineErrors(TypedDict):
+    friedland_park_estimate: float
+    friedland_park_estimate_sliding: float
+    model_free_F_a_minus_M_a: float
+
+
+class ObserverOfflineSummary(SummaryHead):
+    """The JSON summary of ``experiment observer-offline`` (keys in the order written)."""
+    samples: int
+    coulomb_by_direction_N: ByDirection
+    viscous_by_direction_N_s_per_m: ByDirection
+    sliding_fits: Fits
+    friedland_park_level_by_direction_N: ByDirection
+    friedland_park_hysteresis_by_direction_N: dict[str, HysteresisWidth | None]
+    velocity_sign_changes_per_reversal: float
+    dwell_at_reversals_s: float
+    tracking_lag_s: float
+    tracking_rms_lag_compensated_m: float
+    peak_speed_m_per_s: float
+    has_truth: bool
+    # when the backend reports the plant's truth:
+    truth: NotRequired[OfflineTruth]
+    rms_error_vs_true_friction_N: NotRequired[OfflineErrors]
+    rms_error_velocity_offline_m_per_s: NotRequired[float]
+    coulomb_relative_error: NotRequired[ByDirection]
+
+
+def _per_direction(v: np.ndarray, f: np.ndarray, mask: np.ndarray, min_speed: float) -> Fits:
+    out: Fits = {}
     for sign, name in ((1, "positive"), (-1, "negative")):
         sel = mask & (sign * v > 0)
         fit = sliding_fit(v[sel], f[sel], min_speed)
@@ -94,7 +141,7 @@ def _per_direction(v: np.ndarray, f: np.ndarray, mask: np.ndarray, min_speed: fl
     return out
 
 
-def analyse(r: SinusoidRun, est: dict[str, np.ndarray] | None = None) -> dict[str, object]:
+def analyse(r: SinusoidRun, est: dict[str, np.ndarray] | None = None) -> ObserverOfflineSummary:
     est = est or offline_estimates(r)
     sig, s, dt, p = r.signals, r.settings, r.dt_s, r.observer
     t = sig["t"]
@@ -114,7 +161,7 @@ def analyse(r: SinusoidRun, est: dict[str, np.ndarray] | None = None) -> dict[st
     pos_rms, lag = lag_compensated_rms(t, sig["x"], sig["x_d"], window, 0.1)
     hyst = {name: hysteresis_width_N(v[steady], f_c[steady], sign, dt)
             for sign, name in ((1, "positive"), (-1, "negative"))}
-    summary: dict[str, object] = {
+    summary: ObserverOfflineSummary = {
         **summary_head(r, "observer-offline"),
         "samples": n,
         "coulomb_by_direction_N": {k: (fit["coulomb_N"] if fit else None) for k, fit in fits.items()},
@@ -147,29 +194,36 @@ def analyse(r: SinusoidRun, est: dict[str, np.ndarray] | None = None) -> dict[st
             "model_free_F_a_minus_M_a": rms(est["friction"][steady] - tf[steady]),
         }
         summary["rms_error_velocity_offline_m_per_s"] = rms(v[move] - tv[move])
-        summary["coulomb_relative_error"] = {
-            k: (None if fits[k] is None or tfits[k] is None else
-                (fits[k]["coulomb_N"] - tfits[k]["coulomb_N"]) / tfits[k]["coulomb_N"]) for k in fits}
+        summary["coulomb_relative_error"] = {k: _coulomb_relative_error(fits[k], tfits[k]) for k in fits}
     return summary
 
 
-def format_summary(s: dict[str, object]) -> str:
+def _coulomb_relative_error(fit: dict[str, float] | None, true_fit: dict[str, float] | None) -> float | None:
+    if fit is None or true_fit is None:
+        return None
+    return (fit["coulomb_N"] - true_fit["coulomb_N"]) / true_fit["coulomb_N"]
+
+
+def format_summary(s: ObserverOfflineSummary) -> str:
     o = s["observer"]
     lines = [f"observer-offline, axis {s['axis']} (HAL {s['hal']}): Friedland-Park off-line, "
              f"k {o['friction_gain']:.4g}, mu {o['friction_exponent']:.2f}, M {o['mass_kg']:.1f} kg"]
-    tr = s.get("truth") or {}
+    tr = s.get("truth")
     lines.append(f"  {'':40s}{'measured':>11s}{'truth':>11s}{'error':>9s}")
     for name in ("positive", "negative"):
-        for label, key, unit in (("Coulomb level F_c (fit at speed)", "coulomb_by_direction_N", "N"),
-                                 ("viscous slope", "viscous_by_direction_N_s_per_m", "N s/m")):
-            m = s[key][name]
-            t = (tr.get(key) or {}).get(name)
+        for label, measured, true, unit in (
+                ("Coulomb level F_c (fit at speed)", s["coulomb_by_direction_N"],
+                 tr["coulomb_by_direction_N"] if tr else {}, "N"),
+                ("viscous slope", s["viscous_by_direction_N_s_per_m"],
+                 tr["viscous_by_direction_N_s_per_m"] if tr else {}, "N s/m")):
+            m = measured[name]
+            t = true.get(name)
             err = f"{100 * (m - t) / t:+8.1f}%" if (m is not None and t) else ""
             ms = f"{m:11.2f}" if m is not None else f"{'-':>11s}"
             ts = f"{t:11.2f}" if t is not None else f"{'-':>11s}"
             lines.append(f"  {name[:3]} {label + ' [' + unit + ']':36s}{ms}{ts}{err:>9s}")
         fp = s["friedland_park_level_by_direction_N"][name]
-        tl = (tr.get("friction_level_at_speed_by_direction_N") or {}).get(name)
+        tl = tr["friction_level_at_speed_by_direction_N"].get(name) if tr else None
         lines.append(f"  {name[:3]} {'F-P estimate at speed [N]':36s}"
                      + (f"{fp:11.2f}" if fp is not None else f"{'-':>11s}")
                      + (f"{tl:11.2f}" if tl is not None else ""))

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
 from daemon.config import DaemonConfig, SinusoidExperiment
 from daemon.experiments.friction_id import rms
 from daemon.experiments.observer_offline import offline_estimates, sign_changes_per_reversal
-from daemon.experiments.sine_run import SinusoidRun, summary_head
+from daemon.experiments.sine_run import SinusoidRun, SummaryHead, summary_head
 from daemon.experiments.sine_run import run as run_sinusoid
 
 
@@ -38,14 +39,42 @@ def lag_s(signal: np.ndarray, reference: np.ndarray, dt_s: float, max_lag_s: flo
     return best[1] * dt_s
 
 
-def analyse(r: SinusoidRun, off: dict[str, np.ndarray] | None = None) -> dict[str, object]:
+class SignChanges(TypedDict):
+    live: float
+    offline: float
+
+
+class OnlineTruth(TypedDict):
+    rms_velocity_live_m_per_s: float
+    rms_velocity_offline_m_per_s: float
+    velocity_lag_live_s: float
+    rms_friction_live_N: float
+    rms_friction_live_sliding_N: float
+    rms_net_friction_live_N: float
+    rms_friction_offline_N: float
+    rms_acceleration_live_m_per_s2: float
+    rms_true_acceleration_m_per_s2: float
+
+
+class ObserverOnlineSummary(SummaryHead):
+    """The JSON summary of ``experiment observer-online`` (keys in the order written)."""
+    rms_velocity_live_vs_offline_m_per_s: float
+    velocity_lag_live_vs_offline_s: float
+    rms_friction_live_vs_offline_N: float
+    velocity_sign_changes_per_reversal: SignChanges
+    friction_level_live_by_direction_N: dict[str, float | None]  # "positive", "negative"
+    has_truth: bool
+    truth: NotRequired[OnlineTruth]  # when the backend reports the plant's truth
+
+
+def analyse(r: SinusoidRun, off: dict[str, np.ndarray] | None = None) -> ObserverOnlineSummary:
     off = off or offline_estimates(r)
     sig, s, p, dt = r.signals, r.settings, r.observer, r.dt_s
     move = np.zeros(sig.n, bool)
     move[r.move_start_index:r.move_end_index] = True
     steady = move & (sig["t"] >= s.period_s)  # after the estimate's start-up from zero
     v_hat, f_hat = sig["v_hat"], sig["f_coulomb_hat"]
-    summary: dict[str, object] = {
+    summary: ObserverOnlineSummary = {
         **summary_head(r, "observer-online"),
         "rms_velocity_live_vs_offline_m_per_s": rms(v_hat[move] - off["v"][move]),
         "velocity_lag_live_vs_offline_s": lag_s(v_hat[move], off["v"][move], dt),
@@ -75,7 +104,7 @@ def analyse(r: SinusoidRun, off: dict[str, np.ndarray] | None = None) -> dict[st
     return summary
 
 
-def format_summary(s: dict[str, object]) -> str:
+def format_summary(s: ObserverOnlineSummary) -> str:
     o = s["observer"]
     lines = [f"observer-online, axis {s['axis']} (HAL {s['hal']}): k_v {o['velocity_gain_rad_s']:.4g} rad/s, "
              f"k {o['friction_gain']:.4g}, mu {o['friction_exponent']:.2f}, D_v {o['threshold_velocity_m_per_s']} m/s",

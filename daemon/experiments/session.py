@@ -131,6 +131,7 @@ class Session:
         self.index = list(backend.axes).index(axis_name)
         self.simulated = bool(backend.lockstep)
         dt = cfg.sample_period_s
+        clock: LockstepClock | RealTimeClock
         if self.simulated:
             # the loop's time is the plant's: the time of the sample each tick reads (updated in place)
             first = backend.read()[0]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, TypedDict
 
 from daemon.config import DaemonConfig, SinusoidExperiment
 from daemon.control.controllers import ControlGains, ControllerKind
@@ -98,7 +99,25 @@ class SinusoidRun:
     reset_value_N: float = 0.0
 
 
-def summary_head(r: SinusoidRun, experiment: str) -> dict[str, object]:
+class ObserverSummary(TypedDict):
+    """The observer a sinusoid run used, as its summary's ``observer`` entry."""
+    friction_gain: float
+    friction_exponent: float
+    mass_kg: float
+    velocity_gain_rad_s: float
+    threshold_velocity_m_per_s: float
+
+
+class SummaryHead(TypedDict):
+    """The keys every sinusoid experiment's JSON summary opens with (in this order)."""
+    experiment: str
+    axis: str
+    hal: str
+    settings: dict[str, Any]  # the experiment's settings (model_dump)
+    observer: ObserverSummary
+
+
+def summary_head(r: SinusoidRun, experiment: str) -> SummaryHead:
     """What each sinusoid experiment's summary opens with: which run it describes (``experiment`` and
     ``axis`` are what ``commissioning.load_summary`` checks) and the observer the run used."""
     p = r.observer
@@ -162,6 +181,8 @@ def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequ
     with experiment_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=start_m,
                             realtime=realtime, lockstep_only=LOCKSTEP_ONLY) as ses:
         smp = ses.preflight()
+        if smp is None:  # lockstep_only: the session refused a backend in real time already
+            raise ExperimentRefused(LOCKSTEP_ONLY)
         ax = ses.control
         live, ref = CombinedObserver(params), CombinedObserver(params)
         live.reset(smp.position_m, smp.t_s, smp.seq)

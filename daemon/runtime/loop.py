@@ -29,11 +29,12 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import cast
 
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
-from daemon.control.controllers import ControllerKind
+from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.loop.anchor import anchor_for
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
 from daemon.runtime.faults import NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode, fault_message
@@ -403,7 +404,9 @@ class ControlLoop:
         kind = cmd.kind
         refused = []
         if kind == CommandKind.PLAN:
-            result = cmd.arg(t_s)  # lockstep planning: time stands still while it runs
+            # cmd.arg's type is the kind's (see CommandKind); the casts' string types cost nothing here.
+            plan = cast("Callable[[float], ApplyMove | str | None]", cmd.arg)
+            result = plan(t_s)  # lockstep planning: time stands still while it runs
             cmd.result = result
             if isinstance(result, ApplyMove):
                 self._apply_move(result, t_s)
@@ -474,10 +477,10 @@ class ControlLoop:
                 else:
                     outcome[slot.name] = "unchanged"
             elif kind == CommandKind.SELECT:
-                slot.ctrl.select(cmd.arg)
+                slot.ctrl.select(cast(ControllerKind, cmd.arg))
                 outcome[slot.name] = "selected"
             elif kind == CommandKind.GAINS:
-                slot.ctrl.set_gains(cmd.arg)
+                slot.ctrl.set_gains(cast(ControlGains, cmd.arg))
                 outcome[slot.name] = "gains set"
             elif kind == CommandKind.OPEN_LOOP:
                 self._open_loop(slot, cmd.arg, t_s, samples, refused)
