@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, NotRequired, TypedDict
+
 from daemon.config import DaemonConfig
-from daemon.control.gains import pole_report
+from daemon.control.gains import PoleReport, pole_report
+
+if TYPE_CHECKING:
+    from daemon.experiments.commissioning import AxisProposal
 
 # What the paper's Table II and section VI state (docs/mathematics.md, "Gain design"); None where the paper gives none.
 PAPER = {
@@ -11,18 +16,41 @@ PAPER = {
 }
 
 
-def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, object]:
-    out: dict[str, object] = {}
+class LaplessHold(TypedDict):
+    position_pp_m: float
+    position_pp_counts: float
+    current_pp_A: float
+    settled: bool
+
+
+class CertificateReport(TypedDict):
+    """One control law's certificate in ``hydrotrack tune --json``."""
+    certified: bool
+    linear_ok: bool
+    radius_limit: float
+    worst: dict[str, Any]  # asdict(PointResult)
+    by_speed_and_delay: list[dict[str, Any]]
+    points: list[dict[str, Any]]
+    lapless_hold: LaplessHold | None  # None: the run was not made
+    skipped: list[str]
+
+
+class AxisTuneReport(PoleReport):
+    design_inputs: dict[str, Any]
+    certificate: NotRequired[dict[str, CertificateReport]]  # by control law; absent with --no-certificate
+
+
+def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, AxisTuneReport]:
+    out: dict[str, AxisTuneReport] = {}
     for name, axis in cfg.axes.items():
-        r = pole_report(axis, cfg.sample_period_s)
-        r["design_inputs"] = axis.design.model_dump()
+        r: AxisTuneReport = {**pole_report(axis, cfg.sample_period_s), "design_inputs": axis.design.model_dump()}
         if certificate:
             r["certificate"] = certificate_report(cfg, name)
         out[name] = r
     return out
 
 
-def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, object]:
+def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, CertificateReport]:
     """Both laws' certificates (``daemon.control.certificate``) with the gains in use, as plain data."""
     from dataclasses import asdict
 
@@ -30,7 +58,7 @@ def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, object]:
     from daemon.control.controllers import ControllerKind
     from daemon.control.gains import control_gains
 
-    out: dict[str, object] = {}
+    out: dict[str, CertificateReport] = {}
     for kind in ControllerKind:
         cert = certify(cfg, axis_name, control_gains(cfg.axes[axis_name], kind, cfg.sample_period_s))
         rip = cert.ripple
@@ -47,7 +75,7 @@ def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, object]:
     return out
 
 
-def format_certificate(name: str, cert: dict[str, object]) -> list[str]:
+def format_certificate(name: str, cert: dict[str, CertificateReport]) -> list[str]:
     lines = [f"axis {name}: stability certificate (linear loop model: no lap, no play, no saturation; "
              "worst over soft limits and mid-stroke, both directions)"]
     for kind, c in cert.items():
@@ -80,7 +108,7 @@ def _fmt(v: float | None, spec: str = ".4g") -> str:
     return "-" if v is None else format(v, spec)
 
 
-def format_tune(report: dict[str, object]) -> str:
+def format_tune(report: dict[str, AxisTuneReport]) -> str:
     lines: list[str] = []
     for name, r in report.items():
         d, afc, pd, obs, poles = r["designed"], r["afc"], r["pd"], r["observer"], r["poles"]
@@ -110,9 +138,9 @@ def format_tune(report: dict[str, object]) -> str:
         lines.append(f"    velocity observer:                           {poles['velocity_observer_rad_s']:.1f}")
         lines.append(f"    friction observer (eq. 14, design move):     {poles['friction_observer_rad_s']:.1f}"
                      f"   (mean |v_d|^(mu-1) = {d['mean_speed_pow']:.4f})")
-        for key in ("afc", "pd"):
-            if r[key]["note"]:
-                lines.append(f"  note ({key}): {r[key]['note']}")
+        for key, note in (("afc", afc["note"]), ("pd", pd["note"])):
+            if note:
+                lines.append(f"  note ({key}): {note}")
         lines.append("")
         if "certificate" in r:
             lines += format_certificate(name, r["certificate"])
@@ -121,7 +149,7 @@ def format_tune(report: dict[str, object]) -> str:
 
 # -- hydrotrack tune --from DIR: from the commissioning measurements to gains ------------------------
 
-def proposal_report(cfg: DaemonConfig, directory) -> dict[str, object]:
+def proposal_report(cfg: DaemonConfig, directory) -> dict[str, AxisProposal]:
     """i_th (eq. 34) and the friction-observer gain k (eqs. 12-14) proposed from the quasi-static and
     convergence summaries in ``directory`` (``daemon.experiments.commissioning.propose``)."""
     from pathlib import Path
@@ -131,7 +159,7 @@ def proposal_report(cfg: DaemonConfig, directory) -> dict[str, object]:
     return propose(cfg, Path(directory))
 
 
-def format_proposal(report: dict[str, object]) -> str:
+def format_proposal(report: dict[str, AxisProposal]) -> str:
     lines: list[str] = []
     for name, r in report.items():
         lines.append(f"axis {name}: proposal from the commissioning measurements")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import asdict, dataclass
+from typing import TypedDict
 
 from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind
@@ -109,7 +110,43 @@ def closed_loop_poles(k1: float, k2: float, k3: float) -> tuple[complex, complex
     return ((-k2 + disc) / (2.0 * k3), (-k2 - disc) / (2.0 * k3))
 
 
-def pole_report(axis: AxisConfig, sample_period_s: float) -> dict[str, object]:
+class AfcGainsReport(TypedDict):
+    k1_A_per_m: float
+    k2_A_per_m_per_s: float
+    k3_A_per_m_per_s2: float
+    note: str
+
+
+class PdGainsReport(TypedDict):
+    k1_A_per_m: float
+    k2_A_per_m_per_s: float
+    note: str
+
+
+class ObserverReport(TypedDict):
+    velocity_gain_rad_s: float
+    friction_gain: float
+    friction_exponent: float
+    threshold_velocity_m_per_s: float
+
+
+class PolesReport(TypedDict):
+    closed_loop_rad_s: list[list[float]]  # two poles, each [real, imaginary]
+    velocity_observer_rad_s: float
+    friction_observer_rad_s: float
+
+
+class PoleReport(TypedDict):
+    """One axis of ``hydrotrack tune --json`` (keys in the order printed)."""
+    designed: dict[str, float]  # DesignedGains.as_dict
+    afc: AfcGainsReport
+    pd: PdGainsReport
+    observer: ObserverReport
+    threshold_current_A: float
+    poles: PolesReport
+
+
+def pole_report(axis: AxisConfig, sample_period_s: float) -> PoleReport:
     """Everything ``hydrotrack tune`` prints for one axis (SI values)."""
     dg = design(axis, sample_period_s)
     afc = control_gains(axis, ControllerKind.AFC, sample_period_s)

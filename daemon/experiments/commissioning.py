@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NotRequired, TypedDict
 
 from daemon.config import DaemonConfig
 
@@ -53,7 +53,7 @@ def _jsonable(obj):
     return obj
 
 
-def write_summary(summary: dict[str, object], out: Path, experiment: str, axis: str,
+def write_summary(summary: Mapping[str, object], out: Path, experiment: str, axis: str,
                   files: Sequence[Path] = ()) -> Path:
     p = summary_path(out, experiment, axis)
     data = dict(summary)
@@ -62,7 +62,7 @@ def write_summary(summary: dict[str, object], out: Path, experiment: str, axis: 
     return p
 
 
-def write_run_outputs(r: QuasistaticRun | SinusoidRun, summary: dict[str, object], out: Path, experiment: str,
+def write_run_outputs(r: QuasistaticRun | SinusoidRun, summary: Mapping[str, object], out: Path, experiment: str,
                       derived: dict[str, np.ndarray], columns: Sequence[tuple[str, str, str]],
                       plot: Callable[..., list[Path]]) -> list[Path]:
     """One run's files in ``out``: ``<experiment>_<axis>.csv`` (the recorded signals, plus each off-line
@@ -79,7 +79,7 @@ def write_run_outputs(r: QuasistaticRun | SinusoidRun, summary: dict[str, object
     return paths
 
 
-def dumps(summary: dict[str, object]) -> str:
+def dumps(summary: Mapping[str, object]) -> str:
     return json.dumps(_jsonable(summary), indent=2)
 
 
@@ -87,7 +87,9 @@ class CommissioningError(Exception):
     """``tune --from``: the directory lacks a summary it needs, or a summary is unusable."""
 
 
-def load_summary(directory: Path, experiment: str, axis: str) -> dict[str, object] | None:
+def load_summary(directory: Path, experiment: str, axis: str) -> dict[str, Any] | None:
+    """The summary of ``experiment`` on ``axis`` in ``directory`` (None: not there), as read: JSON
+    from disk, checked only for its experiment and axis, so its values are untyped (``Any``)."""
     p = summary_path(directory, experiment, axis)
     if not p.exists():
         return None
@@ -100,19 +102,50 @@ def load_summary(directory: Path, experiment: str, axis: str) -> dict[str, objec
     return data
 
 
-def propose(cfg: DaemonConfig, directory: Path) -> dict[str, object]:
+class ThresholdProposal(TypedDict):
+    proposed_mA: float | None  # None: the test found no motion
+    by_direction_mA: dict[str, float | None]
+    in_use_mA: float
+    complete: bool
+    note: str | None
+
+
+class FrictionGainProposal(TypedDict):
+    proposed: float
+    eq14_design: float
+    designed_by_tune: float
+    in_use: float
+    measured_over_predicted: float
+    euler_cap: float
+    capped: bool
+    target_pole_rad_s: float
+    friction_exponent: float
+    convergence_run_gain: float
+    measured_time_to_fraction_s: float
+    predicted_time_to_fraction_s: float
+    fraction: float | None
+
+
+class AxisProposal(TypedDict):
+    """One axis of ``hydrotrack tune --from DIR --json``: what each summary found proposes."""
+    sources: dict[str, str]  # experiment -> the summary file read
+    threshold_current: NotRequired[ThresholdProposal]  # from a quasistatic summary
+    friction_gain: NotRequired[FrictionGainProposal]  # from a convergence summary
+
+
+def propose(cfg: DaemonConfig, directory: Path) -> dict[str, AxisProposal]:
     """The proposal for every configured axis that has summaries in ``directory``."""
     from daemon.control.gains import design, design_move_speeds
 
     if not directory.is_dir():
         raise CommissioningError(f"{directory}: no such directory")
-    out: dict[str, object] = {}
+    out: dict[str, AxisProposal] = {}
     for name, axis in cfg.axes.items():
         qs = load_summary(directory, "quasistatic", name)
         cv = load_summary(directory, "convergence", name)
         if qs is None and cv is None:
             continue
-        entry: dict[str, object] = {"sources": {}}
+        entry: AxisProposal = {"sources": {}}
         dg = design(axis, cfg.sample_period_s)
         if qs is not None:
             entry["sources"]["quasistatic"] = str(summary_path(directory, "quasistatic", name))

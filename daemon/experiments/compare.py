@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -63,7 +64,15 @@ def compare(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str] = (),
     return {k: run_one(cfg, k, hal_name, plant_set, realtime=realtime) for k in (ControllerKind.PD, ControllerKind.AFC)}
 
 
-def summary(runs: dict[ControllerKind, ControllerRun]) -> dict[str, object]:
+class CompareSummary(TypedDict):
+    """The JSON summary of ``experiment compare``: each controller's TrackingMetrics and the ratios."""
+    pd: dict[str, float]
+    afc: dict[str, float]
+    ratio_pos: float  # PD / AFC, eq. 33's RMS position error
+    ratio_vel: float
+
+
+def summary(runs: dict[ControllerKind, ControllerRun]) -> CompareSummary:
     pd, afc = runs[ControllerKind.PD].metrics, runs[ControllerKind.AFC].metrics
     return {
         "pd": pd.as_dict(),
@@ -73,7 +82,7 @@ def summary(runs: dict[ControllerKind, ControllerRun]) -> dict[str, object]:
     }
 
 
-def format_table(s: dict[str, object]) -> str:
+def format_table(s: CompareSummary) -> str:
     rows = [
         ("RMS position error, lag-compensated (eq. 33)", "rms_position_m", 1e3, "mm"),
         ("  lag found", "lag_s", 1e3, "ms"),

@@ -175,7 +175,7 @@ def format_summary(s: ConvergenceSummary) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
+def write_outputs(r: SinusoidRun, summary: ConvergenceSummary, out: Path,
                   curves: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_run_outputs

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -81,12 +82,24 @@ def run(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, plant_set: Seq
     return runs, mplan, info
 
 
+class NearLimitSummary(TypedDict):
+    """The JSON summary of ``experiment near-limit`` (keys in the order written)."""
+    experiment: str
+    axis: str
+    hal: str
+    settings: dict[str, Any]
+    move: dict[str, float]  # plan()'s info
+    pd: dict[str, float]  # TrackingMetrics and how near the limits it came (left_soft_limits: a bool)
+    afc: dict[str, float]
+    ratio_pos: float
+    ratio_vel: float
+
+
 def summary(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, runs: dict[ControllerKind, ControllerRun],
-            info: dict[str, float]) -> dict[str, object]:
+            info: dict[str, float]) -> NearLimitSummary:
     axis = cfg.axes[s.axis]
     lim = axis.limits
-    out: dict[str, object] = {"experiment": "near-limit", "axis": s.axis, "hal": hal_name, "settings": s.model_dump(),
-                              "move": info}
+    by_kind: dict[str, dict[str, float]] = {}
     for kind, r in runs.items():
         x = r.recording["x"]
         d = r.metrics.as_dict()
@@ -96,14 +109,15 @@ def summary(cfg: DaemonConfig, s: NearLimitExperiment, hal_name: str, runs: dict
                  left_soft_limits=bool(x.min() < lim.soft_min_m or x.max() > lim.soft_max_m),
                  saturated_fraction=float(np.mean(np.abs(r.recording["current"]) >=
                                                   0.999 * axis.valve.rated_current_mA * 1e-3)))
-        out[kind.value] = d
+        by_kind[kind.value] = d
     pd, afc = runs[ControllerKind.PD].metrics, runs[ControllerKind.AFC].metrics
-    out["ratio_pos"] = pd.rms_position_m / afc.rms_position_m
-    out["ratio_vel"] = pd.rms_velocity_m_per_s / afc.rms_velocity_m_per_s
-    return out
+    return {"experiment": "near-limit", "axis": s.axis, "hal": hal_name, "settings": s.model_dump(), "move": info,
+            "pd": by_kind["pd"], "afc": by_kind["afc"],  # run() runs PD first, so the order is as before
+            "ratio_pos": pd.rms_position_m / afc.rms_position_m,
+            "ratio_vel": pd.rms_velocity_m_per_s / afc.rms_velocity_m_per_s}
 
 
-def format_summary(sm: dict[str, object]) -> str:
+def format_summary(sm: NearLimitSummary) -> str:
     from daemon.experiments.compare import format_table
 
     mv = sm["move"]
@@ -124,7 +138,7 @@ def format_summary(sm: dict[str, object]) -> str:
 
 
 def write_outputs(cfg: DaemonConfig, s: NearLimitExperiment, runs: dict[ControllerKind, ControllerRun],
-                  sm: dict[str, object], out: Path) -> list[Path]:
+                  sm: NearLimitSummary, out: Path) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_summary
 

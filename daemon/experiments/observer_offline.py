@@ -238,7 +238,7 @@ def format_summary(s: ObserverOfflineSummary) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
+def write_outputs(r: SinusoidRun, summary: ObserverOfflineSummary, out: Path,
                   est: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_run_outputs

@@ -128,7 +128,7 @@ def format_summary(s: ObserverOnlineSummary) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
+def write_outputs(r: SinusoidRun, summary: ObserverOnlineSummary, out: Path,
                   off: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_run_outputs

@@ -5,8 +5,9 @@ experiment's CSV and JSON are written all the same (one line on stderr says how 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -118,7 +119,7 @@ def _friction_velocity_axes(ax, ylabel: str, title: str) -> None:
     ax.legend(fontsize=8)
 
 
-def quasistatic_plots(r, der: dict, summary: dict, out: Path) -> list[Path]:
+def quasistatic_plots(r, der: dict, summary: Mapping[str, Any], out: Path) -> list[Path]:
     """Figs. 7 (response), 8 (friction-velocity) and 9 (inertial vs applied force)."""
     plt = _plt()
     if plt is None:
@@ -192,7 +193,7 @@ def quasistatic_plots(r, der: dict, summary: dict, out: Path) -> list[Path]:
     return paths
 
 
-def observer_offline_plots(r, est: dict, summary: dict, out: Path) -> list[Path]:
+def observer_offline_plots(r, est: dict, summary: Mapping[str, Any], out: Path) -> list[Path]:
     """Figs. 10 (Coulomb friction estimate over time) and 11 (against velocity)."""
     plt = _plt()
     if plt is None:
@@ -239,7 +240,7 @@ def observer_offline_plots(r, est: dict, summary: dict, out: Path) -> list[Path]
     return paths
 
 
-def convergence_plots(r, c: dict, summary: dict, out: Path) -> list[Path]:
+def convergence_plots(r, c: dict, summary: Mapping[str, Any], out: Path) -> list[Path]:
     """Fig. 12: the estimate after its reset against the un-reset one, and the decay against eq. 12."""
     plt = _plt()
     if plt is None:
@@ -284,7 +285,7 @@ def convergence_plots(r, c: dict, summary: dict, out: Path) -> list[Path]:
     return [_save(fig, out / f"fig12_convergence_{r.axis}.png")]
 
 
-def observer_online_plots(r, off: dict, summary: dict, out: Path) -> list[Path]:
+def observer_online_plots(r, off: dict, summary: Mapping[str, Any], out: Path) -> list[Path]:
     """Fig. 13: live (modified observer) velocity and friction against the off-line ones and the truth,
     over the run (left) and around one reversal (right), where the chattering of sgn(v) shows."""
     plt = _plt()
@@ -319,7 +320,8 @@ def observer_online_plots(r, off: dict, summary: dict, out: Path) -> list[Path]:
     return [_save(fig, out / f"fig13_online_estimates_{r.axis}.png")]
 
 
-def near_limit_plots(runs: dict, axis_cfg, axis_name: str, dt_s: float, summary: dict, out: Path) -> list[Path]:
+def near_limit_plots(runs: dict, axis_cfg, axis_name: str, dt_s: float, summary: Mapping[str, Any],
+                     out: Path) -> list[Path]:
     """Fig. 20: both controllers on a move that comes within approach_m of both soft limits."""
     plt = _plt()
     if plt is None:

@@ -34,6 +34,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal, NotRequired, TypedDict
 
 import numpy as np
 
@@ -232,8 +233,59 @@ def _half_cycles(r: QuasistaticRun) -> list[tuple[int, int, int]]:
     return out
 
 
+# The figures of one half-cycle, looked up by name (format_summary's rows, per_sign): floats or None,
+# and "moved" (bool) and "note" (str).
+Figures = dict[str, Any]
+ByDirection = dict[str, float | None]  # keyed "positive" and "negative"; None: not found that way
+
+
+class HalfCycle(TypedDict):
+    direction: str
+    sign: int
+    t_start_s: float
+    t_end_s: float
+    measured: Figures
+    truth: NotRequired[Figures]  # when the backend reports the plant's truth
+    relative_error: NotRequired[dict[str, float | None]]  # by figure name, against the truth
+
+
+class QuasistaticTruth(TypedDict):
+    threshold_current_by_direction_A: ByDirection
+    breakaway_by_direction_N: ByDirection
+    breakaway_raw_by_direction_N: ByDirection
+    sliding_friction_by_direction_N: ByDirection
+    friction_hysteresis_by_direction_N: ByDirection
+
+
+class QuasistaticSummary(TypedDict):
+    """The JSON summary of ``experiment quasistatic``, which ``tune --from DIR`` reads back."""
+    experiment: str
+    axis: str
+    hal: str
+    settings: dict[str, Any]
+    samples: int
+    duration_s: float
+    guard: str | None
+    complete: bool
+    held_rows: int
+    threshold_current_A: float | None
+    threshold_current_by_direction_A: ByDirection
+    breakaway_by_direction_N: ByDirection
+    sliding_friction_by_direction_N: ByDirection
+    sliding_speed_by_direction_m_per_s: ByDirection
+    friction_hysteresis_by_direction_N: ByDirection
+    current_hysteresis_by_direction_A: ByDirection
+    stop_current_by_direction_A: ByDirection
+    inertial_to_applied_force_rms_ratio: float
+    peak_speed_m_per_s: float
+    travel_m: list[float] | None  # [lowest, highest] position
+    directions: list[HalfCycle]
+    has_truth: bool
+    truth: NotRequired[QuasistaticTruth]
+
+
 def _direction(sign: int, i0: int, i1: int, t: np.ndarray, cur: np.ndarray, x: np.ndarray, v: np.ndarray,
-               f: np.ndarray, gross_m: float, onset_v: float, dt: float) -> dict[str, object]:
+               f: np.ndarray, gross_m: float, onset_v: float, dt: float) -> Figures:
     """The figures of one half-cycle from one set of signals (measured or true).
 
     Motion is found in two steps, so neither the seals' elastic pre-sliding nor the slow creep of the
@@ -244,7 +296,7 @@ def _direction(sign: int, i0: int, i1: int, t: np.ndarray, cur: np.ndarray, x: n
     """
     xs, vs, fs = x[i0:i1], v[i0:i1], f[i0:i1]
     moved = np.flatnonzero(sign * (xs - xs[0]) > gross_m)
-    res: dict[str, object] = {"rest_position_m": float(xs[0]), "moved": bool(moved.size)}
+    res: Figures = {"rest_position_m": float(xs[0]), "moved": bool(moved.size)}
     if moved.size == 0:
         res.update(threshold_current_A=None,
                    note="no motion in this half-cycle: the threshold lies above the amplitude")
@@ -286,16 +338,16 @@ def _rel(measured, truth) -> float | None:
     return float((measured - truth) / truth)
 
 
-def analyse(r: QuasistaticRun, der: dict[str, np.ndarray] | None = None) -> dict[str, object]:
+def analyse(r: QuasistaticRun, der: dict[str, np.ndarray] | None = None) -> QuasistaticSummary:
     s, sig, dt = r.settings, r.signals, r.dt_s
     der = der or derived(r)
     t, cur = sig["t"], sig["current"]
-    directions = []
+    directions: list[HalfCycle] = []
     for sign, i0, i1 in _half_cycles(r):
         m = _direction(sign, i0, i1, t, cur, sig["x"], der["v"], der["friction"], s.motion_threshold_m,
                        s.onset_velocity_m_per_s, dt)
-        entry: dict[str, object] = {"direction": DIRECTIONS[sign], "sign": sign,
-                                    "t_start_s": float(t[i0]), "t_end_s": float(t[i1 - 1]), "measured": m}
+        entry: HalfCycle = {"direction": DIRECTIONS[sign], "sign": sign,
+                            "t_start_s": float(t[i0]), "t_end_s": float(t[i1 - 1]), "measured": m}
         if r.has_truth:
             tr = _direction(sign, i0, i1, t, cur, sig["true_x"], der["true_v_smooth"], der["true_friction_smooth"],
                             s.motion_threshold_m, s.onset_velocity_m_per_s, dt)
@@ -306,21 +358,19 @@ def analyse(r: QuasistaticRun, der: dict[str, np.ndarray] | None = None) -> dict
         directions.append(entry)
 
     def mean_of(key: str) -> float | None:
-        vals = [d["measured"].get(key) for d in directions]
-        vals = [v for v in vals if v is not None]
+        vals = [v for v in (d["measured"].get(key) for d in directions) if v is not None]
         return float(np.mean(vals)) if vals else None
 
-    def per_sign(key: str, side: str = "measured") -> dict[str, float | None]:
+    def per_sign(key: str, side: Literal["measured", "truth"] = "measured") -> ByDirection:
         """Per sign, the mean of ``d[side][key]`` over its half-cycles (side: measured | truth)."""
         out: dict[str, float | None] = {}
         for sign, name in ((1, "positive"), (-1, "negative")):
-            vals = [d[side].get(key) for d in directions if d["sign"] == sign]
-            vals = [v for v in vals if v is not None]
+            vals = [v for v in (d[side].get(key) for d in directions if d["sign"] == sign) if v is not None]
             out[name] = float(np.mean(vals)) if vals else None
         return out
 
     inertial_ratio = rms(der["inertial"]) / max(rms(der["f_applied_smooth"]), 1e-12)
-    summary: dict[str, object] = {
+    summary: QuasistaticSummary = {
         "experiment": "quasistatic",
         "axis": r.axis,
         "hal": r.hal,
@@ -360,7 +410,7 @@ def _cell(value: float | None, scale: float) -> str:
     return f"{value * scale:12.3f}" if value is not None else f"{'-':>12s}"
 
 
-def format_summary(s: dict[str, object]) -> str:
+def format_summary(s: QuasistaticSummary) -> str:
     lines = [f"quasi-static test, axis {s['axis']} (HAL {s['hal']}): {s['samples']} samples, "
              f"{s['duration_s']:.1f} s" + ("" if s["complete"] else f"  ** {s['guard']}")]
     head = f"  {'':34s}{'measured':>12s}{'truth':>12s}{'error':>9s}"
@@ -389,7 +439,7 @@ def format_summary(s: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(r: QuasistaticRun, summary: dict[str, object], out: Path,
+def write_outputs(r: QuasistaticRun, summary: QuasistaticSummary, out: Path,
                   der: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_run_outputs

@@ -404,7 +404,8 @@ class ControlLoop:
         kind = cmd.kind
         refused = []
         if kind == CommandKind.PLAN:
-            # cmd.arg's type is the kind's (see CommandKind); the casts' string types cost nothing here.
+            # cmd.arg's type is the kind's (see CommandKind). cast() only returns its argument; the
+            # quoted type builds no typing object in the tick.
             plan = cast("Callable[[float], ApplyMove | str | None]", cmd.arg)
             result = plan(t_s)  # lockstep planning: time stands still while it runs
             cmd.result = result
