@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from daemon.control.observer import friction_pole_rad_s
 from daemon.experiments.friction_id import rms, time_to_fraction
 from daemon.experiments.offline import lowpass_derivative
 from daemon.experiments.session import ExperimentRefused
-from daemon.experiments.sine_run import SinusoidRun, summary_head
+from daemon.experiments.sine_run import SinusoidRun, SummaryHead, summary_head
 from daemon.experiments.sine_run import run as run_sinusoid
 
 
@@ -71,7 +72,32 @@ def decay_curves(r: SinusoidRun) -> dict[str, np.ndarray]:
     }
 
 
-def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict[str, object]:
+class ConvergenceErrors(TypedDict):
+    before_reset: float
+    after_convergence: float | None
+    reference_observer_same_span: float | None
+
+
+class ConvergenceSummary(SummaryHead):
+    """The JSON summary of ``experiment convergence``, which ``tune --from DIR`` reads back."""
+    reset_at_s: float
+    estimate_before_reset_N: float
+    initial_error_N: float
+    fraction: float
+    measured_time_to_fraction_s: float | None
+    predicted_time_to_fraction_s: float | None
+    predicted_time_to_fraction_live_velocity_s: float | None
+    predicted_time_to_fraction_offline_velocity_s: float | None
+    measured_over_predicted: float | None
+    eq14_pole_rad_s: float
+    eq14_pole_live_velocity_rad_s: float
+    eq14_time_to_fraction_s: float | None
+    measured_mean_rate_rad_s: float | None
+    has_truth: bool
+    rms_error_vs_true_friction_N: NotRequired[ConvergenceErrors]  # when the backend reports the truth
+
+
+def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> ConvergenceSummary:
     s: ConvergenceExperiment = r.settings  # type: ignore[assignment]
     c = curves or decay_curves(r)
     sig, p = r.signals, r.observer
@@ -86,7 +112,7 @@ def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict
     ln = math.log(1.0 / frac)
     k = r.reset_index
     assert k is not None
-    summary: dict[str, object] = {
+    summary: ConvergenceSummary = {
         **summary_head(r, "convergence"),
         "reset_at_s": float(sig["t"][k]),
         "estimate_before_reset_N": float(sig["coulomb_param_ref"][k]),
@@ -118,22 +144,27 @@ def analyse(r: SinusoidRun, curves: dict[str, np.ndarray] | None = None) -> dict
     return summary
 
 
-def format_summary(s: dict[str, object]) -> str:
+def format_summary(s: ConvergenceSummary) -> str:
     o = s["observer"]
 
     def ms(v):
         return f"{v * 1e3:8.1f} ms" if v is not None else "   never"
 
-    lines = [f"convergence, axis {s['axis']} (HAL {s['hal']}): k {o['friction_gain']:.4g}, mu {o['friction_exponent']:.2f}, "
-             f"M {o['mass_kg']:.1f} kg; estimate {s['estimate_before_reset_N']:.1f} N reset to "
+    lines = [f"convergence, axis {s['axis']} (HAL {s['hal']}): k {o['friction_gain']:.4g}, "
+             f"mu {o['friction_exponent']:.2f}, M {o['mass_kg']:.1f} kg; "
+             f"estimate {s['estimate_before_reset_N']:.1f} N reset to "
              f"{s['settings']['reset_value_N']:.1f} N at t = {s['reset_at_s']:.3f} s",
              f"  time to {100 * s['fraction']:.2f} % of the initial error:",
              f"    measured (reset observer against the un-reset one)   {ms(s['measured_time_to_fraction_s'])}",
-             f"    predicted, eq. 12 with the desired velocity (eq. 21) {ms(s['predicted_time_to_fraction_s'])}",
-             f"    predicted, eq. 12 with the live velocity estimate    {ms(s['predicted_time_to_fraction_live_velocity_s'])}",
-             f"    predicted, eq. 12 with the off-line velocity         {ms(s['predicted_time_to_fraction_offline_velocity_s'])}",
+             f"    predicted, eq. 12 with the desired velocity (eq. 21) "
+             f"{ms(s['predicted_time_to_fraction_s'])}",
+             f"    predicted, eq. 12 with the live velocity estimate    "
+             f"{ms(s['predicted_time_to_fraction_live_velocity_s'])}",
+             f"    predicted, eq. 12 with the off-line velocity         "
+             f"{ms(s['predicted_time_to_fraction_offline_velocity_s'])}",
              f"    eq. 14: pole {s['eq14_pole_rad_s']:.1f} rad/s (desired velocity), time "
-             f"{ms(s['eq14_time_to_fraction_s']).strip()}; with the live velocity {s['eq14_pole_live_velocity_rad_s']:.1f} rad/s"]
+             f"{ms(s['eq14_time_to_fraction_s']).strip()}; "
+             f"with the live velocity {s['eq14_pole_live_velocity_rad_s']:.1f} rad/s"]
     if s["measured_over_predicted"] is not None:
         lines.append(f"  measured / predicted: {s['measured_over_predicted']:.3f}")
     if "rms_error_vs_true_friction_N" in s:
@@ -144,7 +175,7 @@ def format_summary(s: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
+def write_outputs(r: SinusoidRun, summary: ConvergenceSummary, out: Path,
                   curves: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
     from daemon.experiments.commissioning import write_run_outputs

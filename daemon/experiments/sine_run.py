@@ -6,10 +6,11 @@ starts and ends at rest at c - A. Control: i = K_p (x_d - x), a deliberately low
 "to observe these phenomena more clearly": lag, flat peaks at reversals, dynamic friction).
 
 It runs through the daemon's control loop (``session``): the axis follows the sinusoid as a reference
-handed to the loop, under the loop's supervision. While it runs, the combined observer (velocity filter k_v, Friedland-Park k and mu, static-friction
-interpolation D_v; eqs. 7-18) runs live on every sample, and a second, identical observer beside it
-on the same samples. The convergence experiment resets the first one's friction estimate mid-run;
-the second is the reference it must converge back to (eq. 11 then governs their difference).
+handed to the loop, under the loop's supervision. While it runs, the combined observer (velocity
+filter k_v, Friedland-Park k and mu, static-friction interpolation D_v; eqs. 7-18) runs live on
+every sample, and a second, identical observer beside it on the same samples. The convergence
+experiment resets the first one's friction estimate mid-run; the second is the reference it must
+converge back to (eq. 11 then governs their difference).
 """
 
 from __future__ import annotations
@@ -17,14 +18,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, TypedDict
 
 from daemon.config import DaemonConfig, SinusoidExperiment
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.gains import observer_params
 from daemon.control.observer import CombinedObserver, ObserverParams
 from daemon.experiments.session import ExperimentRefused, Progress, experiment_session, require_inside
-from daemon.runtime.mailbox import Command, CommandKind
 from daemon.experiments.signals import Signals
+from daemon.runtime.mailbox import Command, CommandKind
 
 MA = 1e-3
 #: Why the sinusoid experiments need lockstep: they read the live observer between ticks.
@@ -97,7 +99,25 @@ class SinusoidRun:
     reset_value_N: float = 0.0
 
 
-def summary_head(r: SinusoidRun, experiment: str) -> dict[str, object]:
+class ObserverSummary(TypedDict):
+    """The observer a sinusoid run used, as its summary's ``observer`` entry."""
+    friction_gain: float
+    friction_exponent: float
+    mass_kg: float
+    velocity_gain_rad_s: float
+    threshold_velocity_m_per_s: float
+
+
+class SummaryHead(TypedDict):
+    """The keys every sinusoid experiment's JSON summary opens with (in this order)."""
+    experiment: str
+    axis: str
+    hal: str
+    settings: dict[str, Any]  # the experiment's settings (model_dump)
+    observer: ObserverSummary
+
+
+def summary_head(r: SinusoidRun, experiment: str) -> SummaryHead:
     """What each sinusoid experiment's summary opens with: which run it describes (``experiment`` and
     ``axis`` are what ``commissioning.load_summary`` checks) and the observer the run used."""
     p = r.observer
@@ -151,7 +171,6 @@ def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequ
     axis = cfg.axes[s.axis]
     dt = cfg.sample_period_s
     params = experiment_observer_params(cfg, s)
-    a_h, a_r = axis.mechanics.head_area_m2, axis.mechanics.rod_area_m2
     lead = int(round(0.2 / dt))  # rows at rest before the sinusoid: the observers' initial state
     n_move = int(round(s.cycles * s.period_s / dt))
     n = lead + n_move + int(round(hold_after_s / dt))
@@ -162,6 +181,8 @@ def run(cfg: DaemonConfig, s: SinusoidExperiment, hal_name: str, plant_set: Sequ
     with experiment_session(cfg, hal_name, s.axis, plant_set=plant_set, seed=s.seed, start_m=start_m,
                             realtime=realtime, lockstep_only=LOCKSTEP_ONLY) as ses:
         smp = ses.preflight()
+        if smp is None:  # lockstep_only: the session refused a backend in real time already
+            raise ExperimentRefused(LOCKSTEP_ONLY)
         ax = ses.control
         live, ref = CombinedObserver(params), CombinedObserver(params)
         live.reset(smp.position_m, smp.t_s, smp.seq)

@@ -29,21 +29,20 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Sequence
-
-from hal import HalBackend, HalError, ValveCommand
+from collections.abc import Callable, Sequence
+from typing import cast
 
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
-from daemon.control.controllers import ControllerKind
+from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.loop.anchor import anchor_for
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
-from daemon.runtime.faults import (NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode,
-                                     fault_message)
+from daemon.runtime.faults import NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode, fault_message
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
 from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS, TelemetryRing
+from hal import HalBackend, HalError, ValveCommand
 
 _INIT, _DISABLED, _ENABLED, _MOVING, _FAULT = (int(s) for s in AxisState)
 _N_AXIS_FIELDS = len(AXIS_FIELDS)
@@ -361,7 +360,7 @@ class ControlLoop:
                 pm.finish(False, f"axis {slots[idx].name} runs open loop: it follows no reference")
                 return
         t_end = t_s
-        for idx, traj in zip(pm.axes, pm.trajectories):
+        for idx, traj in zip(pm.axes, pm.trajectories, strict=True):
             slot = slots[idx]
             if pm.serial and slot.serial != pm.serial:
                 self._abort_target(slot, int(AbortReason.SUPERSEDED), t_s)
@@ -405,7 +404,10 @@ class ControlLoop:
         kind = cmd.kind
         refused = []
         if kind == CommandKind.PLAN:
-            result = cmd.arg(t_s)  # lockstep planning: time stands still while it runs
+            # cmd.arg's type is the kind's (see CommandKind). cast() only returns its argument; the
+            # quoted type builds no typing object in the tick.
+            plan = cast("Callable[[float], ApplyMove | str | None]", cmd.arg)
+            result = plan(t_s)  # lockstep planning: time stands still while it runs
             cmd.result = result
             if isinstance(result, ApplyMove):
                 self._apply_move(result, t_s)
@@ -476,10 +478,10 @@ class ControlLoop:
                 else:
                     outcome[slot.name] = "unchanged"
             elif kind == CommandKind.SELECT:
-                slot.ctrl.select(cmd.arg)
+                slot.ctrl.select(cast(ControllerKind, cmd.arg))
                 outcome[slot.name] = "selected"
             elif kind == CommandKind.GAINS:
-                slot.ctrl.set_gains(cmd.arg)
+                slot.ctrl.set_gains(cast(ControlGains, cmd.arg))
                 outcome[slot.name] = "gains set"
             elif kind == CommandKind.OPEN_LOOP:
                 self._open_loop(slot, cmd.arg, t_s, samples, refused)
