@@ -52,6 +52,7 @@ from daemon.net.telemetry_codec import schema as telemetry_schema
 from daemon.net.telemetry_pub import TelemetryPublisher
 from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, log
 from daemon.runtime.api import Event, RuntimeHandle
+from daemon.runtime.telemetry import HEAD_PIN
 
 _RING_CAPACITY = 32          # messages a channel holds for its worker; older ones dropped inside Zenoh
 _REJECT_EVENTS_HZ = 20.0     # network-side rejection events published at most this often (burst as many)
@@ -242,7 +243,7 @@ class ZenohService:
         n = ring.written
         if n == 0:
             return 0.0
-        return ring.buffer[((n - 1) % ring.capacity) * ring.row_len + 1]
+        return ring.buffer[((n - 1) % ring.capacity) * ring.row_len + HEAD_PIN["t_s"]]
 
     # -- commands and reads -----------------------------------------------------------------------
     def _on_command(self, query: zenoh.Query) -> None:

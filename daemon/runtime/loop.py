@@ -43,11 +43,20 @@ from daemon.runtime.faults import (NONFINITE_CURRENT, NONFINITE_RAISED, NONFINIT
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
-from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS, TelemetryRing
+from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, TelemetryRing
 
 _INIT, _DISABLED, _ENABLED, _MOVING, _FAULT = (int(s) for s in AxisState)
 _N_AXIS_FIELDS = len(AXIS_FIELDS)
 _N_HEAD = len(HEAD_FIELDS)
+# The telemetry row's offsets, bound by field name from the ring's pin table once at import: the
+# tick adds module constants (measured as fast as the literal offsets they replace), and no offset
+# is counted by hand. ``_record`` writes exactly these fields; the table may not have others.
+_TICK, _TS = HEAD_PIN["tick"], HEAD_PIN["t_s"]
+_WRITTEN = ("desired_position_m", "position_m", "desired_velocity_m_per_s", "velocity_m_per_s",
+            "accel_m_per_s2", "friction_N", "force_N", "p_head_Pa", "p_rod_Pa", "current_A", "state")
+if sorted(_WRITTEN) != sorted(AXIS_FIELDS):
+    raise RuntimeError(f"ControlLoop._record writes {_WRITTEN}, the telemetry table has {AXIS_FIELDS}")
+_DES_X, _X, _DES_V, _V, _ACC, _FRIC, _FORCE, _P_HEAD, _P_ROD, _CUR, _STATE = (AXIS_PIN[f] for f in _WRITTEN)
 _EV_STATE, _EV_FAULT, _EV_APPLIED, _EV_LATE = (int(TickEvent.STATE), int(TickEvent.FAULT),
                                                int(TickEvent.APPLIED), int(TickEvent.LATE))
 _EV_AXIS_INPOS, _EV_INPOS, _EV_ABORTED = (int(TickEvent.AXIS_IN_POSITION), int(TickEvent.IN_POSITION),
@@ -536,26 +545,26 @@ class ControlLoop:
         ring = self.telemetry
         buf = ring.buffer
         o = ring.row_offset()
-        buf[o] = self.clock.tick_index
-        buf[o + 1] = t_s
+        buf[o + _TICK] = self.clock.tick_index
+        buf[o + _TS] = t_s
         o += _N_HEAD
         for slot in self.slots:
             ctrl = slot.ctrl
             traj = ctrl.trajectory
             obs = ctrl.observer
             s = slot.sample
-            buf[o] = traj.position_m
-            buf[o + 1] = ctrl.position_m
-            buf[o + 2] = traj.velocity_m_per_s
-            buf[o + 3] = obs.velocity_m_per_s
-            buf[o + 4] = obs.accel_m_per_s2
-            buf[o + 5] = obs.coulomb_friction_N
-            buf[o + 6] = ctrl.force_N
+            buf[o + _DES_X] = traj.position_m
+            buf[o + _X] = ctrl.position_m
+            buf[o + _DES_V] = traj.velocity_m_per_s
+            buf[o + _V] = obs.velocity_m_per_s
+            buf[o + _ACC] = obs.accel_m_per_s2
+            buf[o + _FRIC] = obs.coulomb_friction_N
+            buf[o + _FORCE] = ctrl.force_N
             if s is not None:
-                buf[o + 7] = slot.p_head_Pa
-                buf[o + 8] = slot.p_rod_Pa
-            buf[o + 9] = slot.command.current_A if slot.command.enable else 0.0
-            buf[o + 10] = slot.state
+                buf[o + _P_HEAD] = slot.p_head_Pa
+                buf[o + _P_ROD] = slot.p_rod_Pa
+            buf[o + _CUR] = slot.command.current_A if slot.command.enable else 0.0
+            buf[o + _STATE] = slot.state
             o += _N_AXIS_FIELDS
         ring.commit()
 

@@ -11,6 +11,10 @@ Row layout (``COLUMNS``): ``tick`` (the clock's deadline index k), ``t_s`` (tick
 the loop started), then per axis, in config order, the ``AXIS_FIELDS`` below, prefixed with the
 axis name (``x.position_m``). ``state`` is the ``AxisState`` value as a float.
 
+The two field tuples are the one pin table of the row (as LinuxCNC's HAL names every pin once):
+``HEAD_PIN`` and ``AXIS_PIN`` give each field's offset by name, and every writer and reader takes
+its offsets from them (``axis_column``), never from a hand-counted index.
+
 ``anchor`` (a ``daemon.loop.anchor.TimeAnchor``, None until the loop starts) is set once by the
 loop before its first row: every reader can turn ``t_s`` into UTC with it (``utc_ns_at``).
 """
@@ -40,6 +44,15 @@ AXIS_FIELDS = (
     "state",                     # AxisState value
 )
 HEAD_FIELDS = ("tick", "t_s")
+
+#: The pin table: field name -> offset (in the row's head, or in an axis's block of the row).
+HEAD_PIN: dict[str, int] = {f: i for i, f in enumerate(HEAD_FIELDS)}
+AXIS_PIN: dict[str, int] = {f: i for i, f in enumerate(AXIS_FIELDS)}
+
+
+def axis_column(axis_index: int, field: str) -> int:
+    """Column of ``field`` of the axis at ``axis_index`` (config order) in a ring row."""
+    return len(HEAD_FIELDS) + axis_index * len(AXIS_FIELDS) + AXIS_PIN[field]
 
 
 def columns(axes: Sequence[str]) -> tuple[str, ...]:
