@@ -37,9 +37,9 @@ def benchmark(name: str, default: bool = True):
 
 @benchmark("latency")
 def latency(opts: BenchOptions) -> dict:
-    """1 kHz real-time clock vs cyclictest, alternating slices; see daemon/loop/latency_test.py."""
-    from daemon.loop.latency_test import compare_with_cyclictest, format_report
-    from daemon.loop.rt import setup_realtime
+    """1 kHz real-time clock vs cyclictest, alternating slices; see daemon/timing/latency_check.py."""
+    from daemon.timing.latency_check import compare_with_cyclictest, format_report
+    from daemon.timing.rt import setup_realtime
 
     rt = setup_realtime()
     result = compare_with_cyclictest(opts.seconds, 0.001, busy_wait_s=opts.busy_wait_s)

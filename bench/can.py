@@ -53,8 +53,8 @@ def can_tick(opts: BenchOptions) -> dict:
     import hal
     from daemon.config import load_config
     from daemon.control.controllers import ControllerKind
-    from daemon.loop.clock import RealTimeClock
-    from daemon.loop.rt import setup_realtime
+    from daemon.timing.clock import RealTimeClock
+    from daemon.timing.rt import setup_realtime
     from daemon.runtime.faults import fault_message
     from daemon.runtime.loop import ControlLoop
     from daemon.runtime.mailbox import Command, CommandKind

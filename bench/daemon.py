@@ -18,7 +18,7 @@ from bench import BenchOptions, benchmark
 
 
 def _report(result: dict, opts: BenchOptions, title: str) -> dict:
-    from daemon.loop.latency_test import format_report
+    from daemon.timing.latency_check import format_report
 
     if not opts.as_json:
         print(title, flush=True)
@@ -31,8 +31,8 @@ def loop_idle(opts: BenchOptions) -> dict:
     from hal import SensorSample
 
     from daemon.config import load_config
-    from daemon.loop.latency_test import compare_with_cyclictest
-    from daemon.loop.rt import setup_realtime
+    from daemon.timing.latency_check import compare_with_cyclictest
+    from daemon.timing.rt import setup_realtime
     from daemon.runtime.loop import AxisSlot
     from daemon.control.axis import AxisControl
     from daemon.runtime.safety import AxisSafety
@@ -63,8 +63,8 @@ def loop_idle(opts: BenchOptions) -> dict:
 def loop_emulator(opts: BenchOptions) -> dict:
     from daemon.config import load_config
     from daemon.experiments.emulator_process import emulator_process
-    from daemon.loop.latency_test import compare_with_cyclictest
-    from daemon.loop.rt import setup_helper_threads
+    from daemon.timing.latency_check import compare_with_cyclictest
+    from daemon.timing.rt import setup_helper_threads
     from daemon.runtime.daemon import Daemon
 
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads

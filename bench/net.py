@@ -106,7 +106,7 @@ def _finish(proc: subprocess.Popen, timeout_s: float, stdin: str | None = None) 
 @benchmark("zenoh-targets")
 def zenoh_targets(opts: BenchOptions) -> dict:
     from daemon.net.service import ZenohService
-    from daemon.service.logging import configure_logging
+    from daemon.systemd.logging import configure_logging
 
     configure_logging("warning")  # the figures, not the service's info lines
 
@@ -155,7 +155,7 @@ class _Tick(threading.Thread):
 
     def __init__(self, ring, compute_s: float = 20e-6) -> None:
         super().__init__(name="bench-tick", daemon=True)
-        from daemon.loop.clock import RealTimeClock
+        from daemon.timing.clock import RealTimeClock
 
         self.ring = ring
         self.clock = RealTimeClock(0.001)
@@ -164,7 +164,7 @@ class _Tick(threading.Thread):
         self.rt = None
 
     def run(self) -> None:
-        from daemon.loop.rt import setup_realtime
+        from daemon.timing.rt import setup_realtime
 
         self.rt = setup_realtime(priority=80, lock_memory=False, gc_freeze=False)
         clock, ring = self.clock, self.ring
@@ -204,7 +204,7 @@ def _measure(tick: _Tick, svc, slice_s: float) -> dict:
 
 
 def _summary(entries: list[dict]) -> dict:
-    from daemon.loop.histogram import LatencyHistogram
+    from daemon.timing.histogram import LatencyHistogram
 
     h = LatencyHistogram(entries[0]["hist"].bin_ns, entries[0]["hist"].range_ns)
     for e in entries:
@@ -225,7 +225,7 @@ def _summary(entries: list[dict]) -> dict:
 @benchmark("zenoh-flood")
 def zenoh_flood(opts: BenchOptions) -> dict:
     from daemon.net.service import ZenohService
-    from daemon.service.logging import configure_logging
+    from daemon.systemd.logging import configure_logging
 
     configure_logging("warning")
 

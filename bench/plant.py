@@ -50,7 +50,7 @@ def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
     import hal
 
     from daemon.config import load_config
-    from daemon.loop.clock import LockstepClock
+    from daemon.timing.clock import LockstepClock
     from daemon.runtime.loop import ControlLoop
     from daemon.runtime.mailbox import Command, CommandKind
     from plant_emulator.model import AxisPlant

@@ -148,7 +148,7 @@ def cmd_tune_search(args: argparse.Namespace) -> int:
 
 
 def cmd_latency_test(args: argparse.Namespace) -> int:
-    from daemon.loop.latency_test import cli_main
+    from daemon.timing.latency_check import cli_main
 
     return cli_main(args.seconds, args.compare_cyclictest, args.json, busy_wait_s=args.busy_wait_us * 1e-6)
 

@@ -307,7 +307,7 @@ class LoopConfig(_Strict):
     rt_priority: int = Field(80, ge=0, le=95, description="SCHED_FIFO priority of the loop thread; 0: do not ask")
     helper_priority: int = Field(
         1, ge=0, le=95, description="SCHED_FIFO priority of the daemon's other threads (they share the GIL "
-                                    "with the loop: see daemon/loop/rt.py setup_helper_threads); 0: SCHED_OTHER")
+                                    "with the loop: see daemon/timing/rt.py setup_helper_threads); 0: SCHED_OTHER")
     cpus: list[Annotated[int, Field(ge=0, le=4095)]] | None = Field(
         None, min_length=1, description="CPU affinity of the loop thread (None: leave as is)")
     lock_memory: bool = True

@@ -2,7 +2,7 @@
 
 import gc
 
-from daemon.loop.gcwatch import GcWatch
+from daemon.timing.gcwatch import GcWatch
 
 
 def test_counts_a_forced_full_collection_and_resets_on_take():

@@ -8,7 +8,7 @@ import os
 import pytest
 import structlog
 
-from daemon.service.logging import configure_logging, get_logger, log_levels, parse_level
+from daemon.systemd.logging import configure_logging, get_logger, log_levels, parse_level
 
 
 class FakeTTY(io.StringIO):
@@ -118,7 +118,7 @@ def test_stdlib_records_carry_the_priority_too():
 
 
 def test_the_journal_is_detected_by_its_device_and_inode(tmp_path, monkeypatch):
-    from daemon.service.logging import stream_is_journal
+    from daemon.systemd.logging import stream_is_journal
 
     with open(tmp_path / "journal", "w") as f, open(tmp_path / "other", "w") as g:
         st = os.fstat(f.fileno())

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from daemon.loop import rt
-from daemon.loop.clock import LockstepClock, RealTimeClock
-from daemon.loop.histogram import US, LatencyHistogram
-from daemon.loop.latency_test import parse_cyclictest_histogram, run_latency_test
+from daemon.timing import rt
+from daemon.timing.clock import LockstepClock, RealTimeClock
+from daemon.timing.histogram import US, LatencyHistogram
+from daemon.timing.latency_check import parse_cyclictest_histogram, run_latency_test
 
 # Captured verbatim from `cyclictest -t1 -i 1000 -m -p 80 -q -h 50 -D 2 --default-system`
 # (rt-tests 2.4, this VM): 50 one-us bins, 133 samples beyond 50 us in the overflow count.
@@ -247,7 +247,7 @@ def test_cyclictest_histogram_parsing_on_captured_output():
 # -- real-time setup -----------------------------------------------------------------------------
 def test_rt_setup_never_raises_and_reports_every_item():
     # In a child: SCHED_FIFO and mlockall must not stick to the pytest process.
-    code = ("import json; from daemon.loop.rt import setup_realtime;"
+    code = ("import json; from daemon.timing.rt import setup_realtime;"
             "print(json.dumps(setup_realtime(cpus={0}).as_dict()))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     items = json.loads(out.stdout)["items"]
@@ -272,7 +272,7 @@ def test_rt_refusals_are_reported_with_errno_text(monkeypatch):
 
 
 def test_histogram_since_gives_the_interval_only():
-    from daemon.loop.histogram import LatencyHistogram
+    from daemon.timing.histogram import LatencyHistogram
 
     h = LatencyHistogram()
     for v in (10_000, 20_000, 150_000_000):  # 10 us, 20 us, and one beyond the 20 ms range

@@ -26,12 +26,12 @@ from daemon.experiments import compare as C
 from daemon.experiments import observer_offline as OF
 from daemon.experiments import quasistatic as QS
 from daemon.experiments.session import ExperimentRefused, SineCurrent
-from daemon.loop.clock import LockstepClock
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.states import AxisState
 from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
+from daemon.timing.clock import LockstepClock
 from hal import SensorSample, ValveCommand
 from plant_emulator.embedded import EmbeddedBackend
 

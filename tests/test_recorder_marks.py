@@ -14,10 +14,10 @@ import pytest
 
 import hal
 from daemon.config import load_config
-from daemon.loop.clock import RealTimeClock
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.recorder import CsvRecorder
 from daemon.runtime.telemetry import TelemetryRing
+from daemon.timing.clock import RealTimeClock
 
 
 class _Log:

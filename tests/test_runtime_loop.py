@@ -15,13 +15,13 @@ import pytest
 
 import hal
 from daemon.config import load_config
-from daemon.loop.clock import RealTimeClock
 from daemon.runtime.api import TargetRequest
 from daemon.runtime.daemon import Daemon
 from daemon.runtime.events import TickEvent
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.states import AxisState
+from daemon.timing.clock import RealTimeClock
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -355,7 +355,7 @@ def test_replan_during_a_move_is_continuous(cfg):
 
 def _scripted_run(cfg, tmp_path):
     from daemon.runtime.script import ScriptRunner, load_script
-    from daemon.service.logging import get_logger
+    from daemon.systemd.logging import get_logger
 
     script = tmp_path / "s.toml"
     script.write_text('[[step]]\nt_s = 0.01\ncmd = "enable"\n'

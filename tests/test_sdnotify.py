@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.service.sdnotify import Notifier
+from daemon.systemd.sdnotify import Notifier
 
 UNIT = Path(__file__).resolve().parents[1] / "config" / "hydrotrack.service"
 

@@ -12,10 +12,10 @@ import pytest
 
 import hal
 from daemon.config import load_config
-from daemon.loop.clock import LockstepClock
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import Command, CommandKind
 from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, axis_column, columns
+from daemon.timing.clock import LockstepClock
 
 pytestmark = pytest.mark.timeout(60)
 

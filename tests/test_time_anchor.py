@@ -10,12 +10,12 @@ import pytest
 
 import hal
 from daemon.config import load_config
-from daemon.loop.anchor import TimeAnchor, anchor_for, iso_utc
-from daemon.loop.clock import RealTimeClock
 from daemon.net.messages import event_json, telemetry_json
 from daemon.runtime.api import Event
 from daemon.runtime.daemon import Daemon
 from daemon.runtime.loop import ControlLoop
+from daemon.timing.anchor import TimeAnchor, anchor_for, iso_utc
+from daemon.timing.clock import RealTimeClock
 
 pytestmark = pytest.mark.timeout(60)
 

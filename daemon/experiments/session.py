@@ -33,7 +33,7 @@ from daemon.config import AxisConfig, DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.trajectory import Trajectory
-from daemon.loop.clock import LockstepClock, RealTimeClock
+from daemon.timing.clock import LockstepClock, RealTimeClock
 from daemon.runtime.api import TargetRequest
 from daemon.runtime.faults import FaultCode, fault_message
 from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir

@@ -47,7 +47,7 @@ def utc_ns_of(t_s: float, anchor) -> int | None:
 
 
 def event_json(ev: Event, seq: int, source: str = "runtime", anchor=None) -> dict[str, Any]:
-    """``t_utc_ns``: the event's loop time placed in UTC by the loop's anchor (``daemon.loop.anchor``),
+    """``t_utc_ns``: the event's loop time placed in UTC by the loop's anchor (``daemon.timing.anchor``),
     null in simulated time; ``loop_start_utc_ns`` names the anchor, so two runs never mix."""
     return {"seq": seq, "kind": ev.kind, "t_s": ev.t_s, "t_utc_ns": utc_ns_of(ev.t_s, anchor),
             "loop_start_utc_ns": None if anchor is None else anchor.utc_ns,

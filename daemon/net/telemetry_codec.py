@@ -20,7 +20,7 @@ header then ``row_count`` rows of ``field_count`` float32, row-major::
     44  4    u32   lost_rows    rows the publisher lost to ring overrun just before this batch (its
                                 first_row then jumps by as much): lost at the source, not on the wire
     48  8    i64   loop_start_utc_ns   UTC (ns since the epoch) of loop time 0, 0 if unknown
-                                (``daemon.loop.anchor``): UTC of a row = this + t_s * 1e9
+                                (``daemon.timing.anchor``): UTC of a row = this + t_s * 1e9
     56  8    i64   loop_start_mono_ns  CLOCK_MONOTONIC (ns) of loop time 0; 0 when loop time is
                                 simulated (lockstep) or unknown
     64  ...  f32   rows

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from daemon.service.logging import get_logger
+from daemon.systemd.logging import get_logger
 
 log = get_logger("net")
 

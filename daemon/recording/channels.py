@@ -19,7 +19,7 @@ PlotJuggler flattens a JSON message into ``/axis/x/position_m``-style series; Fo
 ``t_s``: the same field names. Units are in the names (SI); ``state`` is the ``AxisState`` value.
 
 Message time (MCAP log_time, Foxglove's timeline) is the row's loop time placed in UTC by the loop's
-anchor (``daemon.loop.anchor``): a recording lines up with the journal and the vision computer's log.
+anchor (``daemon.timing.anchor``): a recording lines up with the journal and the vision computer's log.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import numpy as np
 from daemon.recording import channels as C
 
 if TYPE_CHECKING:
-    from daemon.loop.anchor import TimeAnchor
+    from daemon.timing.anchor import TimeAnchor
 
 PERIOD_S = 0.05
 
@@ -232,8 +232,8 @@ def write_batches_mcap(path: Path, axes: Sequence[str], batches: dict[str, list]
                        statuses: Sequence[dict] = ()) -> int:
     """``hydrotrack record``: Zenoh telemetry batches (``telemetry_codec``), events and status as MCAP.
     Each axis's rows go in tick order, duplicates dropped; returns the number of distinct ticks."""
-    from daemon.loop.anchor import TimeAnchor
     from daemon.net.telemetry_codec import FIELDS
+    from daemon.timing.anchor import TimeAnchor
 
     sink = McapSink(path, axes)
     first = next((b for a in axes for b in batches.get(a, [])), None)

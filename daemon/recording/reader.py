@@ -129,7 +129,7 @@ def mcap_summary(path: Path | str) -> dict:
 
 
 def format_summary(path: Path | str, s: dict) -> str:
-    from daemon.loop.anchor import iso_utc
+    from daemon.timing.anchor import iso_utc
 
     lines = [f"{path}: MCAP, profile {s['profile']!r}, library {s['library']!r}",
              f"  messages {s['messages']}, chunks {s['chunks']}, duration {s['duration_s']:.3f} s "

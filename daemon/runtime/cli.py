@@ -49,14 +49,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     from daemon.runtime.daemon import Daemon, DaemonError
     from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir, instance_keys
     from daemon.runtime.script import ScriptError, load_script
-    from daemon.service.logging import configure_logging, get_logger
-    from daemon.service.sdnotify import Notifier
+    from daemon.systemd.logging import configure_logging, get_logger
+    from daemon.systemd.sdnotify import Notifier
 
     journal = {"auto": None, "on": True, "off": False}[args.journal_prefix]
     configure_logging(args.log_level or cfg.logging.level, cfg.logging.json_lines, journal=journal)
     log = get_logger("hydrotrack")
     # Before any thread exists: the stacks alive when the loop locks memory are locked whole.
-    from daemon.loop.rt import limit_malloc_arenas, set_helper_stack_size
+    from daemon.timing.rt import limit_malloc_arenas, set_helper_stack_size
 
     stacks = f"{set_helper_stack_size()}; {limit_malloc_arenas()}"
     # Read NOTIFY_SOCKET once and remove it, so no child process can speak for us.
@@ -80,7 +80,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     log.info("starting", config=source, config_from=located.origin, machine=cfg.machine, axes=list(cfg.axes),
              hal=cfg.hal.backend, period_s=cfg.sample_period_s, systemd=notifier.enabled)
     if not _plant_in_process(cfg.hal.backend):  # a lockstep in-process plant needs no real time
-        from daemon.loop.rt import setup_helper_threads
+        from daemon.timing.rt import setup_helper_threads
 
         for item in setup_helper_threads(cfg.loop.helper_priority).items:
             (log.info if item.granted or not item.requested else log.warning)(

@@ -2,7 +2,7 @@
 
 Threads:
 
-* the **loop thread** runs ``ControlLoop.run`` at real-time priority (``daemon/loop/rt.py``, asked
+* the **loop thread** runs ``ControlLoop.run`` at real-time priority (``daemon/timing/rt.py``, asked
   for this thread only, after every other thread exists so none inherits it);
 * the **main thread** runs the supervisor (``supervisor.py``): events to the log and listeners,
   READY/WATCHDOG/STATUS to systemd, timing summaries, SIGTERM's controlled stop;
@@ -31,14 +31,14 @@ from typing import Any, cast
 import hal
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
-from daemon.loop.clock import LockstepClock, RealTimeClock
-from daemon.loop.rt import RtReport, setup_realtime
 from daemon.runtime.api import Event, TargetRequest, TargetResult
 from daemon.runtime.faults import FaultCode, fault_message
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind, Reply
 from daemon.runtime.planner import Planner
 from daemon.runtime.states import AxisState, machine_state
+from daemon.timing.clock import LockstepClock, RealTimeClock
+from daemon.timing.rt import RtReport, setup_realtime
 from hal import HalBackend
 
 _REPLY_TIMEOUT_S = 1.0
@@ -399,7 +399,7 @@ class Daemon:
             "machine": self.machine, "state": machine_state(states).name, "running": self.loop_alive,
             "lockstep": self.lockstep, "t_s": loop.t_s, "axes": axes, "faults": self.active_faults(),
             "targets": {"newest_accepted_id": self.newest_accepted_id, "superseded": self.superseded},
-            # the wall-clock anchor of loop time (daemon/loop/anchor.py): t_s + loop_start_utc_ns = UTC
+            # the wall-clock anchor of loop time (daemon/timing/anchor.py): t_s + loop_start_utc_ns = UTC
             "time": None if loop.telemetry.anchor is None else loop.telemetry.anchor.as_json(),
             "loop": {"ticks": clock.ticks, "overruns": clock.overruns, "skipped_deadlines": clock.skipped_deadlines,
                      "wake_latency_us": clock.wake_latency.snapshot(), "compute_time_us": clock.compute_time.snapshot(),

@@ -36,7 +36,7 @@ from hal import HalBackend, HalError, ValveCommand
 from daemon.config import DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
-from daemon.loop.anchor import anchor_for
+from daemon.timing.anchor import anchor_for
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
 from daemon.runtime.faults import (NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode,
                                      fault_message)

@@ -7,7 +7,7 @@ the loop); in lockstep it registers its cursor so the loop waits for it and noth
 A gap in the ``tick`` column has two causes that a reader must tell apart, so every row says which:
 
 * ``skipped_ticks``: deadlines the loop's clock skipped right before this row (a tick overran, the
-  clock jumped to the next deadline ahead: ``daemon/loop/clock.py``). Those ticks never ran: no
+  clock jumped to the next deadline ahead: ``daemon/timing/clock.py``). Those ticks never ran: no
   sample was read, no command was sent. ``tick - previous tick - 1 - lost_rows``.
 * ``lost_rows``: rows that were recorded by the loop but overwritten in the ring before this
   recorder copied them (real time only). Those ticks ran; only their record is missing.

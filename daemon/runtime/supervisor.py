@@ -17,14 +17,14 @@ import threading
 import time
 from typing import Any
 
-from daemon.loop.gcwatch import GcWatch
-from daemon.loop.histogram import US
 from daemon.runtime.api import Event
 from daemon.runtime.daemon import Daemon
 from daemon.runtime.events import AbortReason, TickEvent
 from daemon.runtime.faults import FaultCode, fault_message
 from daemon.runtime.states import AxisState, machine_state
-from daemon.service.sdnotify import Notifier
+from daemon.systemd.sdnotify import Notifier
+from daemon.timing.gcwatch import GcWatch
+from daemon.timing.histogram import US
 
 PERIOD_S = 0.02
 

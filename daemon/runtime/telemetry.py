@@ -15,7 +15,7 @@ The two field tuples are the one pin table of the row (as LinuxCNC's HAL names e
 ``HEAD_PIN`` and ``AXIS_PIN`` give each field's offset by name, and every writer and reader takes
 its offsets from them (``axis_column``), never from a hand-counted index.
 
-``anchor`` (a ``daemon.loop.anchor.TimeAnchor``, None until the loop starts) is set once by the
+``anchor`` (a ``daemon.timing.anchor.TimeAnchor``, None until the loop starts) is set once by the
 loop before its first row: every reader can turn ``t_s`` into UTC with it (``utc_ns_at``).
 """
 
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from daemon.loop.anchor import TimeAnchor
+    from daemon.timing.anchor import TimeAnchor
 
 AXIS_FIELDS = (
     "desired_position_m",

@@ -4,7 +4,7 @@ Nothing here is on the 1 kHz path: the supervisor thread notifies systemd, and l
 the tick (docs/architecture.md, "What stays off the tick").
 """
 
-from daemon.service.logging import configure_logging, get_logger, log_levels
-from daemon.service.sdnotify import Notifier
+from daemon.systemd.logging import configure_logging, get_logger, log_levels
+from daemon.systemd.sdnotify import Notifier
 
 __all__ = ["Notifier", "configure_logging", "get_logger", "log_levels"]

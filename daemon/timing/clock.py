@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import time
 
-from daemon.loop.histogram import LatencyHistogram
+from daemon.timing.histogram import LatencyHistogram
 
 
 class RealTimeClock:

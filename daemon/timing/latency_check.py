@@ -25,8 +25,8 @@ import subprocess
 import time
 from collections.abc import Callable
 
-from daemon.loop.clock import RealTimeClock
-from daemon.loop.histogram import US, LatencyHistogram
+from daemon.timing.clock import RealTimeClock
+from daemon.timing.histogram import US, LatencyHistogram
 
 CYCLICTEST_HIST_US = 20_000  # same range as our histogram
 OVERRUN_DEFINITION = "samples whose wake latency in whole us exceeds the period in us"
@@ -260,7 +260,7 @@ def format_report(result: dict) -> str:
 
 def cli_main(seconds: float, compare_cyclictest: bool, as_json: bool, busy_wait_s: float = 0.0) -> int:
     """``hydrotrack latency-test``: real-time setup, run, print (text or JSON). 0 on success."""
-    from daemon.loop.rt import setup_realtime
+    from daemon.timing.rt import setup_realtime
 
     rt = setup_realtime()
     if compare_cyclictest:
