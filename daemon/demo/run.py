@@ -5,7 +5,8 @@
    ``--record`` of every tick to MCAP (``demo-out/telemetry.mcap``);
 3. ``hydrotrack viz`` beside them (unless ``--no-viz``): the operator page on http://127.0.0.1:8766
    and Foxglove on ws://127.0.0.1:8765 (other free ports when those are taken), URLs printed;
-4. ``python -m daemon.demo.vision``: fish targets at the line's pace over Zenoh, a table per target.
+4. ``python examples/vision_computer``: the stand-in vision computer (a client, kept outside the
+   package), fish targets at the line's pace over Zenoh, a table per target.
 
 Then the daemon gets SIGTERM (controlled stop, exit 0), the emulator is stopped, and a PNG of the
 run is written from the recording (``demo-out/demo_run.png``). Exit status: the vision computer's
@@ -24,6 +25,9 @@ import time
 from pathlib import Path
 
 from daemon.config import default_config_path
+
+# The demo runs from a checkout (``make demo``): the example client is not in the installed package.
+VISION_COMPUTER = Path(__file__).resolve().parents[2] / "examples" / "vision_computer"
 
 
 def free_tcp_port() -> int:
@@ -89,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--linger-s", type=float, default=0.0,
                     help="keep everything running this long after the last fish, s (to look at the live view)")
     args = ap.parse_args(argv)
+    if not (VISION_COMPUTER / "__main__.py").is_file():
+        ap.error(f"the stand-in vision computer is not at {VISION_COMPUTER}: run the demo from a checkout "
+                 "of the repository (make demo)")
     from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.process import daemon_process
 
@@ -108,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             if viz is not None:
                 print(f"demo: live view (hydrotrack viz, pid {viz.pid}): operator page {viz.page_url}  "
                       f"Foxglove {viz.foxglove_url} (layout config/foxglove-layout.json)", flush=True)
-            vision = subprocess.run([sys.executable, "-m", "daemon.demo.vision", "--config", str(config),
+            vision = subprocess.run([sys.executable, str(VISION_COMPUTER), "--config", str(config),
                                      "--connect", endpoint, "--count", str(args.count), "--pace-s", str(args.pace_s),
                                      "--out", str(args.out)], timeout=args.count * args.pace_s * 3 + 60)
             if args.linger_s > 0:

@@ -1,7 +1,10 @@
 """The stand-in vision computer: sends each fish's cut target over Zenoh at the line's pace and
 waits for the daemon's per-target events.
 
-``python -m daemon.demo.vision --connect tcp/127.0.0.1:P [--count 24] [--pace-s 0.8] [--out DIR]``
+``python examples/vision_computer --connect tcp/127.0.0.1:P [--count 24] [--pace-s 0.8] [--out DIR]``
+
+An example of a client, not part of the daemon: it uses only the daemon's public client
+(``daemon.net.client.DaemonClient``) and its config loader, as a real vision computer would.
 
 Every target goes as a Zenoh query on ``hydrotrack/<machine>/targets`` (the reply says accepted or
 rejected, with the reason); ``in_position`` / ``aborted`` / ``fault`` events come on ``events``.
@@ -18,8 +21,9 @@ import threading
 import time
 from pathlib import Path
 
+from fish import fish_line  # beside this file: run as a directory, it is on sys.path
+
 from daemon.config import load_config
-from daemon.demo.fish import fish_line
 
 
 class Results:
@@ -80,7 +84,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m daemon.demo.vision", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python examples/vision_computer", description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--connect", action="append", default=None, help="the daemon's Zenoh endpoint")
     ap.add_argument("--count", type=int, default=24)
