@@ -31,7 +31,7 @@ from daemon.experiments import near_limit as NL
 from daemon.experiments import observer_offline as OF
 from daemon.experiments import observer_online as ON
 from daemon.experiments import quasistatic as QS
-from daemon.experiments.commissioning import summary_path, write_summary
+from daemon.experiments.outputs import summary_path, write_summary
 from daemon.experiments.session import ExperimentAborted, ExperimentRefused
 from plant_emulator.embedded import EmbeddedBackend
 from plant_emulator.friction import steady_state_friction_N

@@ -140,7 +140,7 @@ def run_experiment(cfg: DaemonConfig, name: str, settings: BaseModel, hal_name: 
 
 
 def cmd_experiment_commissioning(args: argparse.Namespace) -> int:
-    from daemon.experiments.commissioning import dumps
+    from daemon.experiments.outputs import dumps
     from daemon.experiments.session import ExperimentAborted, ExperimentRefused
     from hal import HalError
 

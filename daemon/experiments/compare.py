@@ -10,30 +10,16 @@ supervision: a fault aborts the run (``ExperimentAborted``).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.metrics import TrackingMetrics, tracking_metrics
-from daemon.experiments.offline import zero_phase_derivative
+from daemon.experiments.controller_run import ControllerRun, velocity_of
+from daemon.experiments.plots import compare_plots
 from daemon.experiments.record import Recording
 from daemon.experiments.runner import MovePlan, run_move
 from daemon.experiments.session import experiment_session
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerRun:
-    kind: ControllerKind
-    recording: Recording
-    metrics: TrackingMetrics
-
-
-def velocity_of(rec: Recording, dt_s: float) -> np.ndarray:
-    v = rec["true_v"]
-    return v if np.all(np.isfinite(v)) else zero_phase_derivative(rec["x"], dt_s)
 
 
 def metrics_of(rec: Recording, cfg: DaemonConfig, plan: MovePlan) -> TrackingMetrics:
@@ -102,7 +88,6 @@ def write_recordings(runs: dict[ControllerKind, ControllerRun], out: Path, stem:
 
 
 def write_outputs(runs: dict[ControllerKind, ControllerRun], cfg: DaemonConfig, out: Path) -> list[Path]:
-    from daemon.experiments.plots import compare_plots
 
     paths = write_recordings(runs, out, "compare")
     paths += compare_plots(runs, cfg, out)

@@ -147,7 +147,7 @@ def format_summary(s: dict[str, object]) -> str:
 def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
                   curves: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
-    from daemon.experiments.commissioning import write_run_outputs
+    from daemon.experiments.outputs import write_run_outputs
 
     # the decay curves start after the reset, so they are not columns of the run's CSV
     return write_run_outputs(r, summary, out, "convergence", curves or decay_curves(r), (),

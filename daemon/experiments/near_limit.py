@@ -123,7 +123,7 @@ def format_summary(sm: dict[str, object]) -> str:
 def write_outputs(cfg: DaemonConfig, s: NearLimitExperiment, runs: dict[ControllerKind, ControllerRun],
                   sm: dict[str, object], out: Path) -> list[Path]:
     from daemon.experiments import plots
-    from daemon.experiments.commissioning import write_summary
+    from daemon.experiments.outputs import write_summary
 
     paths = write_recordings(runs, out, f"near-limit_{s.axis}")
     paths += plots.near_limit_plots(runs, cfg.axes[s.axis], s.axis, cfg.sample_period_s, sm, out)

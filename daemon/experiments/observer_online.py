@@ -99,7 +99,7 @@ def format_summary(s: dict[str, object]) -> str:
 def write_outputs(r: SinusoidRun, summary: dict[str, object], out: Path,
                   off: dict[str, np.ndarray] | None = None) -> list[Path]:
     from daemon.experiments import plots
-    from daemon.experiments.commissioning import write_run_outputs
+    from daemon.experiments.outputs import write_run_outputs
 
     return write_run_outputs(r, summary, out, "observer-online", off or offline_estimates(r),
                              (("v_offline", "m/s", "v"), ("f_coulomb_offline", "N", "f_coulomb")),

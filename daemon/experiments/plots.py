@@ -10,9 +10,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from daemon.experiments.controller_run import ControllerRun, velocity_of
+
 if TYPE_CHECKING:
     from daemon.config import DaemonConfig
-    from daemon.experiments.compare import ControllerRun
 
 
 def _plt():
@@ -33,8 +34,6 @@ def _shift(sig: np.ndarray, k: int) -> np.ndarray:
 
 
 def compare_plots(runs: dict, cfg: DaemonConfig, out: Path) -> list[Path]:
-    from daemon.experiments.compare import velocity_of
-
     plt = _plt()
     if plt is None:
         return []
