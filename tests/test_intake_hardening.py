@@ -19,16 +19,16 @@ from daemon.config import load_config
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControllerKind
 from daemon.net import commands
-from daemon.net import targets as T
-from daemon.net.payload import MAX_DEPTH
 from daemon.net.service import ZenohService
-from daemon.net.targets import TargetIntake, TargetValidator
 from daemon.runtime import requests
+from daemon.runtime import targets as T
 from daemon.runtime.api import TargetRequest, TargetResult
 from daemon.runtime.control_socket import ControlServer, read_line, request
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.mailbox import ApplyMove
+from daemon.runtime.payload import MAX_DEPTH
 from daemon.runtime.states import AxisState
+from daemon.runtime.targets import TargetIntake, TargetValidator
 from tests.net_support import client, free_port, get_json, wait_until
 from tests.test_runtime_loop import command, make, ticks
 

@@ -1,4 +1,4 @@
-"""Target parsing and validation (daemon/net/targets.py), without Zenoh: every kind of bad payload
+"""Target parsing and validation (daemon/runtime/targets.py), without Zenoh: every kind of bad payload
 is rejected with its code and reason and never reaches submit_target; good ones do; duplicates
 are answered, not re-run; the rate limit counts the targets that would reach the planner."""
 
@@ -9,7 +9,7 @@ import json
 import pytest
 
 from daemon.config import ConfigError, parse_config
-from daemon.net import targets as T
+from daemon.runtime import targets as T
 from daemon.runtime.api import TargetResult
 
 CFG = parse_config({"targets": {"max_rate_hz": 10.0, "rate_burst": 2, "soft_limit_margin_m": 0.001,

@@ -2,8 +2,8 @@
 
 Arguments come as a JSON object in the query payload and/or as selector parameters
 (``cmd/enable?axis=x``); an argument given both ways, or twice in the payload, is refused (it
-has no single meaning). The payload is decoded by ``daemon.net.payload`` and the arguments are
-checked by ``check_args``: the same decoder and the same rules as the local control socket
+has no single meaning). The payload is decoded by ``daemon.runtime.payload`` and the arguments are
+checked by ``daemon.runtime.command_args.check_args``: the same decoder and the same rules as the local control socket
 (``daemon.runtime.requests``). Each command accepts only its own arguments, so a typo is an
 error that names it and the runtime never sees it; names are case-sensitive (``"PD"`` is refused):
 
@@ -20,16 +20,12 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from daemon.net.keys import COMMANDS
-from daemon.net.payload import PayloadError, decode_object
+from daemon.runtime.command_args import CONTROLLER_KINDS, CommandError, check_args
+from daemon.runtime.payload import PayloadError, decode_object
+
+__all__ = ["CONTROLLER_KINDS", "MAX_ARGS_BYTES", "CommandError", "check_args", "parse_args", "run"]
 
 MAX_ARGS_BYTES = 1024
-CONTROLLER_KINDS = ("pd", "afc")
-_ARGS = {"enable": ("axis",), "disable": ("axis",), "reset": ("axis",), "controller": ("kind",),
-         "gains": (), "config": (), "status": ()}
-
-
-class CommandError(ValueError):
-    pass
 
 
 def parse_args(name: str, payload: bytes | None, params: Mapping[str, str] | Iterable[tuple[str, str]],
@@ -56,30 +52,6 @@ def parse_args(name: str, payload: bytes | None, params: Mapping[str, str] | Ite
                                "given both as a selector parameter and in the payload")
         args.update(obj)
     return check_args(name, args, axes)
-
-
-def check_args(name: str, args: dict[str, Any], axes: Sequence[str]) -> dict[str, Any]:
-    """The arguments of command ``name`` (already decoded), checked; ``CommandError`` says why not."""
-    if name not in _ARGS:
-        raise CommandError(f"unknown command {name!r} (known: {', '.join(_ARGS)})")
-    args = dict(args)
-    allowed = _ARGS[name]
-    unknown = sorted(k for k in args if k not in allowed)
-    if unknown:
-        known = ", ".join(allowed) if allowed else "none"
-        raise CommandError(f"{name}: unknown argument{'s' if len(unknown) > 1 else ''} "
-                           f"{', '.join(repr(k) for k in unknown)} (accepted: {known})")
-    if "axis" in args:
-        axis = args["axis"]
-        if axis is None:
-            del args["axis"]
-        elif not isinstance(axis, str) or axis not in axes:
-            raise CommandError(f"{name}: axis {axis!r} is not a configured axis ({', '.join(axes)})")
-    if name == "controller":
-        kind = args.get("kind")
-        if kind not in CONTROLLER_KINDS:
-            raise CommandError(f"controller: kind must be one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
-    return args
 
 
 def run(handle, name: str, args: Mapping[str, Any]) -> dict[str, Any]:

@@ -47,11 +47,11 @@ from daemon.net import commands
 from daemon.net.keys import KeySpace
 from daemon.net.messages import dumps, event_json
 from daemon.net.session import daemon_config, open_session
-from daemon.net.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBucket
 from daemon.net.telemetry_codec import schema as telemetry_schema
 from daemon.net.telemetry_pub import TelemetryPublisher
 from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, log
 from daemon.runtime.api import Event, RuntimeHandle
+from daemon.runtime.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBucket
 from daemon.runtime.telemetry import HEAD_PIN
 
 _RING_CAPACITY = 32          # messages a channel holds for its worker; older ones dropped inside Zenoh

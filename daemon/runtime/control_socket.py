@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from daemon.config import DaemonConfig
+from daemon.runtime import requests
 from daemon.runtime.api import TargetRequest
+from daemon.runtime.targets import TargetValidator
 
 MAX_REQUEST_BYTES = 64 * 1024
 _POLL_S = 0.2  # longest select() wait: how soon close() is noticed
@@ -42,9 +44,6 @@ def default_socket_path(cfg: DaemonConfig) -> Path:
 def move_request(cfg: DaemonConfig, req: dict[str, Any]) -> TargetRequest | str:
     """A ``move`` request (``positions_m: {axis: metres}``) to a ``TargetRequest``, or the reason
     it is refused (``daemon.runtime.requests.move_request``: a Zenoh target's validator)."""
-    from daemon.net.targets import TargetValidator
-    from daemon.runtime import requests
-
     return requests.move_request(TargetValidator.from_config(cfg), req)
 
 
@@ -252,9 +251,6 @@ class ControlServer:
 
     def handle_request(self, line: bytes) -> dict[str, Any]:
         """The reply to one request line; never raises (``requests.handle_line``)."""
-        from daemon.net.targets import TargetValidator
-        from daemon.runtime import requests
-
         validator = getattr(self, "_validator", None)
         if validator is None:
             validator = self._validator = TargetValidator.from_config(self.cfg)

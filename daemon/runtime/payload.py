@@ -22,7 +22,7 @@ import json
 from collections.abc import Iterable
 from typing import Any
 
-# Rejection codes shared with ``daemon.net.targets`` (which re-exports them).
+# Rejection codes shared with ``daemon.runtime.targets`` (which re-exports them).
 ENCODING = "encoding"
 JSON = "json"
 NON_FINITE = "non_finite"

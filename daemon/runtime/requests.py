@@ -4,8 +4,8 @@ The connection handling (``control_socket.ControlServer``) reads a line and call
 nothing here touches a socket, so a request that cannot be decoded, or that the runtime refuses,
 is always a reply, never an exception that ends the client's connection.
 
-The same decoder and the same rules as the Zenoh face (``daemon.net.payload``,
-``daemon.net.commands.check_args``, ``daemon.net.targets.TargetValidator``): UTF-8 JSON object,
+The same decoder and the same rules as the Zenoh face (``daemon.runtime.payload``,
+``daemon.runtime.command_args.check_args``, ``daemon.runtime.targets.TargetValidator``): UTF-8 JSON object,
 no NaN, no repeated key, at most ``payload.MAX_DEPTH`` deep, case-sensitive names, no unknown
 field. Requests::
 
@@ -21,10 +21,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from daemon.net.commands import CommandError, check_args
-from daemon.net.payload import PayloadError, decode_object, json_type
-from daemon.net.targets import TargetValidator
 from daemon.runtime.api import TargetRequest
+from daemon.runtime.command_args import CommandError, check_args
+from daemon.runtime.payload import PayloadError, decode_object, json_type
+from daemon.runtime.targets import TargetValidator
 
 COMMANDS = ("status", "enable", "disable", "reset", "controller", "gains", "config", "move")
 MOVE_FIELDS = ("id", "positions_m", "move_time_s", "max_velocity_m_per_s")

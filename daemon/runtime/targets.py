@@ -9,7 +9,7 @@ Order of the checks:
 
 1. size (``max_payload_bytes``), from the payload's length before it is copied out of Zenoh;
 2. UTF-8, JSON (no NaN/Infinity, no repeated keys, at most ``payload.MAX_DEPTH`` deep), an
-   object, a valid ``id`` (``daemon.net.payload``: the one decoder of both faces);
+   object, a valid ``id`` (``daemon.runtime.payload``: the one decoder of both faces);
 3. duplicate id: answered with the earlier answer (marked ``duplicate``), not re-run;
 4. fields (no unknown ones, at least one axis), types (a number is an int or float, never a
    bool), finiteness, soft limits less ``soft_limit_margin_m``, move time in
@@ -51,9 +51,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from daemon.net.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object
-from daemon.net.payload import json_type as _json_type
 from daemon.runtime.api import TargetRequest, TargetResult
+from daemon.runtime.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object
+from daemon.runtime.payload import json_type as _json_type
 
 # Rejection codes (stable, for machines; the reason is for people).
 OVERSIZE = "oversize"
