@@ -1,12 +1,14 @@
-"""``hydrotrack run`` (the service) and ``hydrotrack ctl ...`` (the local control socket).
+"""The composition root: ``hydrotrack run`` wires the service together.
 
-``ctl`` is the older spelling of the verbs with ``--via socket`` (``hydrotrack status --via socket``);
-it stays for scripts, and it is the only spelling of ``move`` with AXIS=METRES pairs."""
+The runtime (``daemon/runtime/``: HAL, loop, supervisor, control socket), its Zenoh face
+(``daemon/net/``) and the recorders (``daemon/recording/``) know nothing of each other's start-up;
+this module opens them in order, hands each what it needs and closes them in reverse. It sits on
+the top floor (docs/architecture.md, "The dependency rule"): it may import every package, none
+imports it but the CLI."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 from collections.abc import Callable
@@ -17,7 +19,8 @@ import hal
 
 from daemon.config import ConfigError, check_config, load_config
 from daemon.config_locate import locate_config
-from daemon.exit_codes import FAILED, OK, UNREACHABLE, USAGE
+from daemon.exit_codes import FAILED, USAGE
+from daemon.runtime.cli import print_config_error
 
 if TYPE_CHECKING:  # both are imported where used (the command's start-up cost)
     from daemon.recording.mcap_out import McapRecorder
@@ -31,20 +34,13 @@ def _plant_in_process(backend: str) -> bool:
         return False  # Daemon.open() reports the unknown name
 
 
-def _print_config_error(exc: ConfigError) -> int:
-    print(f"{exc.source}: INVALID", file=sys.stderr)
-    for path, reason in exc.errors:
-        print(f"  {path}: {reason}", file=sys.stderr)
-    return USAGE
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     located = locate_config(args.config)
     try:
         # The HAL's option checks too, before anything opens: the same refusal as check-config.
         cfg = check_config(load_config(located.path, args.set), str(located.path))
     except ConfigError as exc:
-        return _print_config_error(exc)
+        return print_config_error(exc)
     from daemon.runtime.control_socket import default_socket_path
     from daemon.runtime.daemon import Daemon, DaemonError
     from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir, instance_keys
@@ -203,59 +199,6 @@ def _log_anchor(daemon, log, wait_s: float = 0.5) -> None:
         log.info("time anchor", **daemon.telemetry.anchor.as_json())
 
 
-def _socket_of(args: argparse.Namespace) -> Path:
-    if args.socket:
-        return Path(args.socket)
-    from daemon.runtime.control_socket import default_socket_path
-
-    return default_socket_path(load_config(args.config, args.set))
-
-
-class _BadPositions(ValueError):
-    pass
-
-
-def _parse_positions(items: list[str]) -> dict[str, float]:
-    out = {}
-    for item in items:
-        axis, sep, value = item.partition("=")
-        if not sep:
-            raise _BadPositions(f"hydrotrack ctl move: expected AXIS=METRES, got {item!r}")
-        try:
-            out[axis] = float(value)
-        except ValueError:
-            raise _BadPositions(f"hydrotrack ctl move: {value!r} is not a number of metres") from None
-    return out
-
-
-def cmd_ctl(args: argparse.Namespace) -> int:
-    from daemon.runtime.control_socket import request
-
-    req: dict = {"cmd": args.ctl}
-    if getattr(args, "axis", None):
-        req["axis"] = args.axis
-    if args.ctl == "controller":
-        req["kind"] = args.kind
-    if args.ctl == "move":
-        try:
-            req.update({"positions_m": _parse_positions(args.positions), "id": args.id})
-        except _BadPositions as exc:
-            print(exc, file=sys.stderr)
-            return USAGE
-        if args.move_time_s is not None:
-            req["move_time_s"] = args.move_time_s
-    try:
-        path = _socket_of(args)
-        reply = request(path, req, args.timeout_s)
-    except ConfigError as exc:
-        return _print_config_error(exc)
-    except (OSError, ValueError) as err:  # ValueError: a reply cut short (the daemon stopping)
-        print(f"hydrotrack ctl: no daemon at {path}: {err}", file=sys.stderr)
-        return UNREACHABLE
-    print(json.dumps(reply, indent=2))
-    return OK if reply.get("ok") else FAILED
-
-
 RUN_DESCRIPTION = """\
 Run the controller service: open the HAL, bring every axis to a safe state, run the 1 kHz loop and
 serve targets and commands (Zenoh, the control socket) until SIGTERM or --duration-s; then a
@@ -273,7 +216,7 @@ examples:
   hydrotrack run --duration-s 5 --script moves.toml --log-level debug"""
 
 
-def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
+def add_run_parser(sub, add_config: Callable[[argparse.ArgumentParser], None]) -> None:
     r = sub.add_parser("run", help="run the controller service (the 1 kHz loop through the configured HAL)",
                        description=RUN_DESCRIPTION, epilog=RUN_EPILOG)
     add_config(r)
@@ -296,29 +239,3 @@ def add_runtime_parsers(sub, add_config: Callable[[argparse.ArgumentParser], Non
                    help="start each log line with its syslog priority <N> for journald: auto (when stderr is "
                         "the journal, $JOURNAL_STREAM), on, off (default auto)")
     r.set_defaults(func=cmd_run)
-
-    c = sub.add_parser("ctl", help="command a running daemon through its local control socket",
-                       description="The local control socket's verbs (the same as status/enable/... --via "
-                                   "socket, plus move with AXIS=METRES).",
-                       epilog="examples:\n  hydrotrack ctl --socket /run/hydrotrack/control.sock status\n"
-                              "  hydrotrack ctl move x=0.15 y=0.12 --move-time-s 0.5")
-    add_config(c)
-    c.add_argument("--socket", default=None, metavar="PATH", help="control socket path (default: from the config)")
-    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, as for run (e.g. to find the socket path)")
-    c.add_argument("--timeout-s", type=float, default=5.0, metavar="S",
-                   help="how long to wait for a reply, s (default 5)")
-    csub = c.add_subparsers(dest="ctl", required=True, metavar="VERB")
-    csub.add_parser("status", help="machine and axis states, faults, loop timing")
-    csub.add_parser("gains", help="the running gains")
-    for name in ("enable", "disable", "reset"):
-        p = csub.add_parser(name, help=f"{name} one axis or all")
-        p.add_argument("--axis", default=None, metavar="AXIS", help="one axis by name (default: every axis)")
-    pc = csub.add_parser("controller", help="select the control law (axes at rest)")
-    pc.add_argument("kind", choices=["pd", "afc"], help="pd (position + velocity) or afc (acceleration feedback)")
-    pm = csub.add_parser("move", help="move axes: hydrotrack ctl move x=0.15 y=0.12")
-    pm.add_argument("positions", nargs="+", metavar="AXIS=METRES", help="target position of an axis, m")
-    pm.add_argument("--id", default="ctl", help="target id (default ctl)")
-    pm.add_argument("--move-time-s", type=float, default=None, metavar="S",
-                    help="duration of the move, s (default: planned from the limits)")
-    c.set_defaults(func=cmd_ctl)

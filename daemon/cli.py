@@ -249,12 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
     lt.set_defaults(func=cmd_latency_test)
 
     from daemon.experiments.cli import add_experiment_parsers
-    from daemon.runtime.cli import add_runtime_parsers
+    from daemon.app import add_run_parser
+    from daemon.runtime.cli import add_ctl_parser
 
     from daemon.net.cli import add_net_parsers
 
     add_experiment_parsers(sub, _add_config, _add_plant)
-    add_runtime_parsers(sub, _add_config)
+    add_run_parser(sub, _add_config)
+    add_ctl_parser(sub, _add_config)
     add_net_parsers(sub, _add_config)
 
     cp = sub.add_parser("config-path", help="which config file the commands use, and where the packaged ones are",
