@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import hal
 
-from daemon.config import ConfigError, check_config, load_config
+from daemon.config import ConfigError, DaemonConfig, load_config, validate_hal
 from daemon.config_locate import locate_config
 from daemon.exit_codes import FAILED, USAGE
 from daemon.runtime.cli import print_config_error
@@ -25,6 +25,20 @@ from daemon.runtime.cli import print_config_error
 if TYPE_CHECKING:  # both are imported where used (the command's start-up cost)
     from daemon.recording.mcap_out import McapRecorder
     from daemon.runtime.recorder import CsvRecorder
+
+
+def check_config(cfg: DaemonConfig, source: str) -> DaemonConfig:
+    """Raise ``ConfigError`` with what start-up would refuse beyond the model: the HAL backend's
+    option checks and the Zenoh session config (after ``load_config``). Here, at the top, because
+    each check belongs to the package that owns its section (``hal``, ``daemon.net.session``)."""
+    errors = validate_hal(cfg)
+    if cfg.zenoh.enabled:
+        from daemon.net.session import validate_zenoh  # zenoh is imported only when it is used
+
+        errors += validate_zenoh(cfg)
+    if errors:
+        raise ConfigError(source, errors)
+    return cfg
 
 
 def _plant_in_process(backend: str) -> bool:

@@ -8,7 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from daemon.config import ConfigError, DaemonConfig, check_config, load_config
+from daemon.app import check_config
+from daemon.config import ConfigError, DaemonConfig, load_config
 from daemon.exit_codes import EPILOG, FAILED, OK, USAGE
 from daemon.extras import MissingExtra
 

@@ -17,13 +17,13 @@ from __future__ import annotations
 import re
 import tomllib
 from collections.abc import Mapping
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from daemon import config_locate
-from daemon.control.controllers import ControllerKind
 from daemon.net.config import TargetPolicy, ZenohConfig
 
 
@@ -143,6 +143,14 @@ class ObserverGains(_Strict):
     velocity_gain_rad_s: float | None = Field(None, gt=0, le=1.0e5, description="k_v (paper: 500)")
     friction_gain: float | None = Field(None, gt=0, le=1.0e7, description="k of eq. 8 (3300 N*(s/m)^mu here)")
     max_gap_s: float = Field(0.004, gt=0, le=0.1, description="longest sample gap the observer integrates over")
+
+
+# (str, Enum), not StrEnum: StrEnum would change str(kind) from 'ControllerKind.PD' to 'pd' in
+# every message and file that prints one. Defined here, the value type of ``controller.kind``;
+# ``daemon.control.controllers`` (which implements the two laws) re-exports it.
+class ControllerKind(str, Enum):  # noqa: UP042 - see above
+    PD = "pd"
+    AFC = "afc"
 
 
 class Controller(_Strict):
@@ -594,36 +602,6 @@ def validate_hal(cfg: DaemonConfig) -> list[tuple[str, str]]:
     except ImportError as err:  # the backend's module exists but one of its own imports is missing
         return [("hal.backend", f"backend {cfg.hal.backend!r} cannot be loaded: {err}")]
     return cls.validate_options(tuple(cfg.axes), cfg.hal.options, cfg.sample_period_s)
-
-
-def validate_zenoh(cfg: DaemonConfig) -> list[tuple[str, str]]:
-    """The daemon's Zenoh session config as start-up builds it (``config_file`` readable, valid
-    JSON5), without opening a session."""
-    if not cfg.zenoh.enabled:
-        return []
-    from daemon.net.session import NetError, daemon_config
-
-    def one_line(err: Exception) -> str:  # zenoh's parser errors span lines and end " at /src/file.rs:N"
-        text = str(err)
-        cut = text.find(" at /")
-        return " ".join((text[:cut] if cut > 0 else text).split())
-
-    try:
-        daemon_config(cfg.zenoh)
-    except NetError as err:
-        return [("zenoh.config_file" if cfg.zenoh.config_file else "zenoh", one_line(err))]
-    except Exception as err:  # noqa: BLE001 - zenoh's own errors (ZError and others)
-        return [("zenoh", one_line(err))]
-    return []
-
-
-def check_config(cfg: DaemonConfig, source: str) -> DaemonConfig:
-    """Raise ``ConfigError`` with what start-up would refuse beyond the model: the HAL backend's
-    option checks and the Zenoh session config (after ``load_config``)."""
-    errors = validate_hal(cfg) + validate_zenoh(cfg)
-    if errors:
-        raise ConfigError(source, errors)
-    return cfg
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...], source: str) -> dict[str, Any]:

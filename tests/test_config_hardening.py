@@ -19,13 +19,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hal
+from daemon.app import check_config
 from daemon.cli import main
 from daemon.config import (
     AxisConfig,
     ConfigError,
     DaemonConfig,
     LoopConfig,
-    check_config,
     default_config_path,
     load_config,
     parse_config,

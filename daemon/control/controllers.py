@@ -15,14 +15,8 @@ Gains are SI inside: A/m, A/(m/s), A/(m/s^2); the config speaks mA.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 
-
-# (str, Enum), not StrEnum: StrEnum would change str(kind) from 'ControllerKind.PD' to 'pd' in
-# every message and file that prints one.
-class ControllerKind(str, Enum):  # noqa: UP042 - see above
-    PD = "pd"
-    AFC = "afc"
+from daemon.config import ControllerKind  # a value of the config's controller section; re-exported here
 
 
 @dataclass(slots=True, frozen=True)

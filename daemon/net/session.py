@@ -17,10 +17,14 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
 from daemon.net.config import ZenohConfig
+
+if TYPE_CHECKING:
+    from daemon.config import DaemonConfig
 
 
 class NetError(Exception):
@@ -122,3 +126,22 @@ def _short(exc: Exception) -> str:
     text = str(exc)
     cut = text.find(" at /")
     return (text[:cut] if cut > 0 else text).strip()
+
+
+def validate_zenoh(cfg: DaemonConfig) -> list[tuple[str, str]]:
+    """The daemon's Zenoh session config as start-up builds it (``config_file`` readable, valid
+    JSON5), without opening a session."""
+    if not cfg.zenoh.enabled:
+        return []
+    def one_line(err: Exception) -> str:  # zenoh's parser errors span lines and end " at /src/file.rs:N"
+        text = str(err)
+        cut = text.find(" at /")
+        return " ".join((text[:cut] if cut > 0 else text).split())
+
+    try:
+        daemon_config(cfg.zenoh)
+    except NetError as err:
+        return [("zenoh.config_file" if cfg.zenoh.config_file else "zenoh", one_line(err))]
+    except Exception as err:  # noqa: BLE001 - zenoh's own errors (ZError and others)
+        return [("zenoh", one_line(err))]
+    return []
