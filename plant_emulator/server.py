@@ -43,6 +43,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal import wire
+from plant_emulator import control_commands
 from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.faults import AXIS_KINDS, KINDS, FaultError, FaultState
 from plant_emulator.model import AxisPlant
@@ -363,43 +364,39 @@ class EmulatorServer:
                 "watchdog_ms": self.watchdog_ns / 1e6, "failsafe_current_A": self.failsafe_current_A,
                 "wire_version": wire.WIRE_VERSION, "epoch": self.epoch}
 
+    # -- the control commands (plant_emulator/control_commands.py) ------------------------------
     def _control(self, req: dict[str, Any], addr: tuple[str, int]) -> dict[str, Any]:
-        cmd = req.get("cmd")
-        if cmd == "ping":
-            return {"pong": True, "t_ns": time.monotonic_ns()}
-        if cmd == "info":
-            return self.info()
-        if cmd == "status":
-            return {**self.info(), "faults": self.faults.describe(), "counters": dict(self.counters),
-                    "watchdog": {"armed": self.armed, "failsafe": self.failsafe, "watchdog_ms": self.watchdog_ns / 1e6,
-                                 "last_command_ns": self.last_cmd_ns,
-                                 "tripped_ns": self.watchdog_tripped_ns},
-                    "cmd_enable": list(self.cmd_enable),
-                    "step_count": self.step_count, "frame_seq": self.frame_seq,
-                    "applied_current_A": list(self.applied_A), "subscribers": len(self.subscribers)}
-        if cmd == "subscribe_truth":
-            if addr not in self.subscribers:
-                self.subscribers.append(addr)
-            try:
-                self.sock.sendto(self._pack_truth(), addr)  # the present instant, at once
-            except OSError:
-                self.counters["tx_errors"] += 1
-            return {"subscribed": True}
-        if cmd == "unsubscribe_truth":
-            if addr in self.subscribers:
-                self.subscribers.remove(addr)
-            return {"subscribed": False}
-        if cmd == "fault":
-            kind = str(req.get("kind", ""))
-            args = {k: v for k, v in req.items() if k not in ("id", "cmd", "kind", "axis")}
-            self.faults.inject(kind, req.get("axis"), args)
-            self._sync_plant_faults()
-            return {"faults": self.faults.describe()}
-        if cmd == "clear":
-            self.faults.clear(req.get("axis"), req.get("kind"))
-            self._sync_plant_faults()
-            return {"faults": self.faults.describe()}
-        raise ValueError(f"unknown control command {cmd!r}")
+        return control_commands.dispatch(self, req, addr)
+
+    def status(self) -> dict[str, Any]:
+        return {**self.info(), "faults": self.faults.describe(), "counters": dict(self.counters),
+                "watchdog": {"armed": self.armed, "failsafe": self.failsafe, "watchdog_ms": self.watchdog_ns / 1e6,
+                             "last_command_ns": self.last_cmd_ns,
+                             "tripped_ns": self.watchdog_tripped_ns},
+                "cmd_enable": list(self.cmd_enable),
+                "step_count": self.step_count, "frame_seq": self.frame_seq,
+                "applied_current_A": list(self.applied_A), "subscribers": len(self.subscribers)}
+
+    def send_truth(self, addr: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(self._pack_truth(), addr)
+        except OSError:
+            self.counters["tx_errors"] += 1
+
+    def inject(self, kind: str, axis: str | None = None, device: str | None = None, **args: Any) -> None:
+        """``device`` names nothing here: this face has one sensor and one valve per axis."""
+        self.faults.inject(kind, axis, args)
+        self._sync_plant_faults()
+
+    def clear(self, axis: str | None = None, device: str | None = None, kind: str | None = None) -> None:
+        self.faults.clear(axis, kind)
+        self._sync_plant_faults()
+
+    def describe_faults(self) -> Any:
+        return self.faults.describe()
+
+    def extra(self, cmd: object, req: dict[str, Any]) -> dict[str, Any] | None:
+        return None  # no commands beyond the common ones
 
     # -- loops ---------------------------------------------------------------------------------
     def run(self) -> None:

@@ -34,6 +34,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal import wire
+from plant_emulator import control_commands
 from plant_emulator.can_face.face import CAN_KINDS, KINDS, ROLES, CanFace
 from plant_emulator.can_face.loop import serve
 from plant_emulator.can_face.transport import PythonCanPort, SocketcandServer
@@ -89,40 +90,36 @@ class CanEmulatorProcess:
             d.update(interface=type(self.port.bus).__name__, channel=str(self.port.bus.channel_info))
         return d
 
+    # -- the control commands (plant_emulator/control_commands.py) ------------------------------
     def _control(self, req: dict[str, Any], addr: tuple[str, int]) -> dict[str, Any]:
-        cmd = req.get("cmd")
+        return control_commands.dispatch(self, req, addr)
+
+    def status(self) -> dict[str, Any]:
+        out = {**self.info(), **self.face.status()}
+        if isinstance(self.port, SocketcandServer):
+            out["bus"] = dict(self.port.counters, connected=len(self.port.clients))
+        return out
+
+    def send_truth(self, addr: tuple[str, int]) -> None:
         f = self.face
-        if cmd == "ping":
-            return {"pong": True}
-        if cmd == "info":
-            return self.info()
-        if cmd == "status":
-            out = {**self.info(), **f.status()}
-            if isinstance(self.port, SocketcandServer):
-                out["bus"] = dict(self.port.counters, connected=len(self.port.clients))
-            return out
-        if cmd == "node":
-            node = f.by_id.get(int(req.get("node_id", -1)))
-            if node is None:
-                raise ValueError(f"no node {req.get('node_id')!r}; nodes: {sorted(f.by_id)}")
-            return node.describe()
-        if cmd == "subscribe_truth":
-            if addr not in self.subscribers:
-                self.subscribers.append(addr)
-            self.ctrl.sendto(self._pack_truth(f.sample_seq, f.t_ns), addr)  # the present instant at once
-            return {"subscribed": True}
-        if cmd == "unsubscribe_truth":
-            if addr in self.subscribers:
-                self.subscribers.remove(addr)
-            return {"subscribed": False}
-        if cmd == "fault":
-            args = {k: v for k, v in req.items() if k not in ("id", "cmd", "kind", "axis", "device")}
-            f.inject(str(req.get("kind", "")), req.get("axis"), req.get("device"), **args)
-            return {"faults": f.describe_faults()}
-        if cmd == "clear":
-            f.clear(req.get("axis"), req.get("device"), req.get("kind"))
-            return {"faults": f.describe_faults()}
-        raise ValueError(f"unknown control command {cmd!r}")
+        self.ctrl.sendto(self._pack_truth(f.sample_seq, f.t_ns), addr)
+
+    def inject(self, kind: str, axis: str | None = None, device: str | None = None, **args: Any) -> None:
+        self.face.inject(kind, axis, device, **args)
+
+    def clear(self, axis: str | None = None, device: str | None = None, kind: str | None = None) -> None:
+        self.face.clear(axis, device, kind)
+
+    def describe_faults(self) -> Any:
+        return self.face.describe_faults()
+
+    def extra(self, cmd: object, req: dict[str, Any]) -> dict[str, Any] | None:
+        if cmd != "node":
+            return None
+        node = self.face.by_id.get(int(req.get("node_id", -1)))
+        if node is None:
+            raise ValueError(f"no node {req.get('node_id')!r}; nodes: {sorted(self.face.by_id)}")
+        return node.describe()
 
     def poll_control(self, *_: object) -> None:
         while True:
