@@ -144,7 +144,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     head = argv[0] if argv else None
     if head in ("-h", "--help", "--version") or not argv:
         if not argv:  # no arguments: serve with the defaults, as before
-            from plant_emulator.server import main as server_main
+            from plant_emulator.udp_face.server import main as server_main
 
             return server_main(argv)
         build_parser().parse_args(argv)  # prints and exits
@@ -164,7 +164,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if "--print-params" in argv or any(x == "--bench" or x.startswith("--bench=") for x in argv):
         a = build_legacy_parser().parse_args(argv)
         return _params_and_bench(a.config, a.plant_set, a.print_params, a.bench)
-    from plant_emulator.server import main as server_main  # serve, can, fault, clear, status
+    from plant_emulator.udp_face.server import main as server_main  # serve, can, fault, clear, status
 
     return server_main(argv)
 

@@ -1,4 +1,4 @@
-"""Command-line options both emulator faces (UDP ``server.py``, CAN ``can_face/server.py``) share,
+"""Command-line options both emulator faces (UDP ``udp_face/server.py``, CAN ``can_face/server.py``) share,
 and the exit codes of ``hydrotrack-emulator``."""
 
 from __future__ import annotations

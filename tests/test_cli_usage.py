@@ -145,8 +145,8 @@ def _parsers(p: argparse.ArgumentParser, path: str = "hydrotrack"):
 
 def _emulator_parsers():
     from plant_emulator import cli as ecli
-    from plant_emulator import server
     from plant_emulator.can_face import server as can_server
+    from plant_emulator.udp_face import server
 
     yield "hydrotrack-emulator", ecli.build_parser()
     yield "hydrotrack-emulator params", ecli.build_params_parser()
