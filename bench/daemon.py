@@ -18,7 +18,7 @@ from bench import BenchOptions, benchmark
 
 
 def _report(result: dict, opts: BenchOptions, title: str) -> dict:
-    from daemon.loop.latency_test import format_report
+    from daemon.timing.latency_check import format_report
 
     if not opts.as_json:
         print(title, flush=True)
@@ -30,10 +30,10 @@ def _report(result: dict, opts: BenchOptions, title: str) -> dict:
 def loop_idle(opts: BenchOptions) -> dict:
     from daemon.config import load_config
     from daemon.control.axis import AxisControl
-    from daemon.loop.latency_test import compare_with_cyclictest
-    from daemon.loop.rt import setup_realtime
     from daemon.runtime.loop import AxisSlot
     from daemon.runtime.safety import AxisSafety
+    from daemon.timing.latency_check import compare_with_cyclictest
+    from daemon.timing.rt import setup_realtime
     from hal import AxisCalibration, SensorSample
 
     cfg = load_config()
@@ -62,9 +62,9 @@ def loop_idle(opts: BenchOptions) -> dict:
 def loop_emulator(opts: BenchOptions) -> dict:
     from daemon.config import load_config
     from daemon.experiments.emulator_process import emulator_process
-    from daemon.loop.latency_test import compare_with_cyclictest
-    from daemon.loop.rt import setup_helper_threads
     from daemon.runtime.daemon import Daemon
+    from daemon.timing.latency_check import compare_with_cyclictest
+    from daemon.timing.rt import setup_helper_threads
 
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0) as emu:

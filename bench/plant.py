@@ -49,9 +49,9 @@ def integrator(seconds: float = 2.0) -> dict[str, float]:
 def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
     import hal
     from daemon.config import load_config
-    from daemon.loop.clock import LockstepClock
     from daemon.runtime.loop import ControlLoop
     from daemon.runtime.mailbox import Command, CommandKind
+    from daemon.timing.clock import LockstepClock
     from plant_emulator.model import AxisPlant
     from plant_emulator.params import load_plant_params
 

@@ -8,7 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from daemon.config import ConfigError, DaemonConfig, check_config, load_config
+from daemon.app import check_config
+from daemon.config import ConfigError, DaemonConfig, load_config
 from daemon.exit_codes import EPILOG, FAILED, OK, USAGE
 from daemon.extras import MissingExtra
 
@@ -148,7 +149,7 @@ def cmd_tune_search(args: argparse.Namespace) -> int:
 
 
 def cmd_latency_test(args: argparse.Namespace) -> int:
-    from daemon.loop.latency_test import cli_main
+    from daemon.timing.latency_check import cli_main
 
     return cli_main(args.seconds, args.compare_cyclictest, args.json, busy_wait_s=args.busy_wait_us * 1e-6)
 
@@ -248,12 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
     lt.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     lt.set_defaults(func=cmd_latency_test)
 
+    from daemon.app import add_run_parser
     from daemon.experiments.cli import add_experiment_parsers
     from daemon.net.cli import add_net_parsers
-    from daemon.runtime.cli import add_runtime_parsers
+    from daemon.runtime.cli import add_ctl_parser
 
     add_experiment_parsers(sub, _add_config, _add_plant)
-    add_runtime_parsers(sub, _add_config)
+    add_run_parser(sub, _add_config)
+    add_ctl_parser(sub, _add_config)
     add_net_parsers(sub, _add_config)
 
     cp = sub.add_parser("config-path", help="which config file the commands use, and where the packaged ones are",

@@ -33,7 +33,6 @@ from daemon.config import AxisConfig, DaemonConfig
 from daemon.control.axis import AxisControl
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.trajectory import Trajectory
-from daemon.loop.clock import LockstepClock, RealTimeClock
 from daemon.runtime.api import TargetRequest
 from daemon.runtime.faults import FaultCode, fault_message
 from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir
@@ -41,6 +40,7 @@ from daemon.runtime.loop import AxisSlot, ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
 from daemon.runtime.planner import Planner
 from daemon.runtime.states import AxisState
+from daemon.timing.clock import LockstepClock, RealTimeClock
 from hal import PLANT_OPTIONS, HalBackend, SensorSample
 
 _FAULT, _INIT = int(AxisState.FAULT), int(AxisState.INIT)
