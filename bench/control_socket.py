@@ -90,8 +90,8 @@ def send_big_line(path: Path, nbytes: int, timeout_s: float = 10.0) -> tuple[int
 @benchmark("control-socket", default=False)
 def control_socket(opts: BenchOptions) -> dict:
     from daemon.config import default_config_path
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     figures: dict = {}
     with tempfile.TemporaryDirectory() as tmp, emulator_process(["x", "y"], seed=3, lockstep=False,

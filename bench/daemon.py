@@ -61,10 +61,10 @@ def loop_idle(opts: BenchOptions) -> dict:
 @benchmark("loop-emulator")
 def loop_emulator(opts: BenchOptions) -> dict:
     from daemon.config import load_config
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.daemon import Daemon
     from daemon.timing.latency_check import compare_with_cyclictest
     from daemon.timing.rt import setup_helper_threads
+    from plant_emulator.process import emulator_process
 
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0) as emu:
@@ -107,8 +107,8 @@ def soak(opts: BenchOptions) -> dict:
     from pathlib import Path
 
     from daemon.config import default_config_path
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     seconds = opts.seconds
     targets = [{"x": 0.17, "y": 0.12}, {"x": 0.13, "y": 0.16}, {"x": 0.20, "y": 0.10}, {"x": 0.11, "y": 0.19}]

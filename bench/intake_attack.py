@@ -51,9 +51,9 @@ def _guard_cost_us() -> float:
 def intake_attack(opts: BenchOptions) -> dict:
     from daemon.config import default_config_path, load_config
     from daemon.demo.run import free_tcp_port
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.net.client import DaemonClient
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     out: dict = {"guard_us_per_tick": _guard_cost_us()}
     tmp = Path(tempfile.mkdtemp(prefix="intake-attack-"))

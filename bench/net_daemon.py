@@ -31,9 +31,9 @@ def _summary_time(line: dict) -> float:
 def zenoh_daemon(opts: BenchOptions, n_targets: int = 1000, rate_hz: float = 50.0, window_s: float = 10.0) -> dict:
     from daemon.config import default_config_path, load_config
     from daemon.demo.run import free_tcp_port
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.net.client import DaemonClient
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     cfg = load_config()
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"

@@ -90,8 +90,8 @@ def _lockstep(kind: str, plant_set) -> list[dict]:
 
 def _realtime(kind: str, plant_set) -> list[dict]:
     from daemon.config import load_config
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.daemon import Daemon
+    from plant_emulator.process import emulator_process
 
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=100.0, plant_set=plant_set,
                           initial_position_m=0.15) as emu:

@@ -33,11 +33,13 @@ def _pyplot():
 
 def loop_plots(cfg: DaemonConfig, out: Path) -> list[Path]:
     plt = _pyplot()
+    import hal
     from daemon.control.certificate import DELAYS, SPEEDS_M_PER_S, plant_params_for, positions_m
     from daemon.control.controllers import ControllerKind
     from daemon.control.gains import control_gains, observer_params
     from daemon.control.loop_model import frequency_grid, loop_model, margins
-    from plant_emulator.linear import linearise
+
+    linearise = hal.plant_model().linearise
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

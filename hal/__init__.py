@@ -6,7 +6,17 @@ Imports nothing from ``daemon`` or ``plant_emulator`` (dependency direction daem
 from hal.backend import PLANT_OPTIONS, HalBackend
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalError, HalLinkError, HalOpenError, HalOptionsError, HalStateError
-from hal.registry import available, backend_class, create, in_process_plant, open_backend, plant_options, register
+from hal.registry import (
+    available,
+    backend_class,
+    create,
+    in_process_plant,
+    open_backend,
+    plant_model,
+    plant_options,
+    register,
+    spawn_emulator,
+)
 from hal.sample import SensorSample, ValveCommand
 from hal.truth import TruthSample
 
@@ -28,6 +38,8 @@ __all__ = [
     "create",
     "in_process_plant",
     "open_backend",
+    "plant_model",
     "plant_options",
     "register",
+    "spawn_emulator",
 ]

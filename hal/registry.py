@@ -19,6 +19,8 @@ from hal.errors import HalConfigError, HalOpenError
 ENTRY_POINT_GROUP = "hydrotrack.hal"
 #: Entry points that start the emulator a backend talks to, for one run (``open_backend``'s ``spawn``).
 SPAWN_GROUP = "hydrotrack.hal.spawn"
+#: The plant model's analysis face (``load_plant_params``, ``linearise``) for the daemon's design tools.
+PLANT_MODEL_GROUP = "hydrotrack.plant_model"
 
 _BACKENDS: dict[str, type[HalBackend]] = {}
 
@@ -94,6 +96,24 @@ def plant_options(name: str, options: Mapping[str, Any]) -> Mapping[str, Any]:
 def create(name: str, axes: Sequence[str], options: Mapping[str, Any], sample_period_s: float) -> HalBackend:
     """Construct (not open) the backend called ``name``."""
     return backend_class(name)(axes, options, sample_period_s)
+
+
+def spawn_emulator(name: str, axes: Sequence[str], plant: Mapping[str, Any], options: Mapping[str, Any],
+                   sample_period_s: float) -> tuple[dict[str, Any], Callable[[], None]]:
+    """Start, on loopback, the emulator a backend called ``name`` talks to, for someone else to
+    connect to (``make demo`` hands it to a daemon process): (the backend options that reach it,
+    a function that stops it). ``options``: ``lockstep`` (default True), ``watchdog_ms``."""
+    return _spawner(name)(list(axes), dict(plant), dict(options), sample_period_s)
+
+
+def plant_model() -> Any:
+    """The plant model's analysis face, registered by the package that owns the physics (the
+    ``hydrotrack.plant_model`` entry point): ``load_plant_params(plant_config, plant_set)`` and
+    ``linearise(params, x_m, v_m_per_s)``."""
+    for ep in entry_points(group=PLANT_MODEL_GROUP):
+        return ep.load()
+    raise HalConfigError(f"no plant model registered in the {PLANT_MODEL_GROUP!r} entry points "
+                         "(is plant_emulator installed?)")
 
 
 def _spawner(name: str):

@@ -256,10 +256,12 @@ def spawn_udp(axes: Sequence[str], plant: Mapping[str, Any], options: Mapping[st
     """Start the UDP emulator for one ``emulator`` backend: (options that reach it, stop).
 
     Lockstep: the valve watchdog at 10 s (wall time; the client may pause). Real time: 500 ms, so a
-    client stalled that long (a loaded machine) sends the valve fail-safe and the loop faults the run."""
+    client stalled that long (a loaded machine) sends the valve fail-safe and the loop faults the run.
+    ``options["watchdog_ms"]`` sets another (``make demo``: the amplifier's real 20 ms)."""
     lockstep = bool(options.get("lockstep", True))
+    watchdog_ms = float(options.get("watchdog_ms", 10_000.0 if lockstep else 500.0))
     stack = contextlib.ExitStack()
-    proc = stack.enter_context(emulator_process(axes, lockstep=lockstep, watchdog_ms=10_000.0 if lockstep else 500.0,
+    proc = stack.enter_context(emulator_process(axes, lockstep=lockstep, watchdog_ms=watchdog_ms,
                                                 **_plant_kwargs(axes, plant)))
     reach: dict[str, Any] = {"host": proc.host, "port": proc.port, "lockstep": lockstep}
     if lockstep:

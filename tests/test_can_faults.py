@@ -271,8 +271,8 @@ _DAEMON = textwrap.dedent("""
 
 
 def test_killed_daemon_the_valve_goes_failsafe_on_its_own():
-    from daemon.experiments.can_process import can_emulator_process
     from plant_emulator.control_channel import request
+    from plant_emulator.process import can_emulator_process
 
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     with can_emulator_process(["x", "y"], seed=1, lockstep=False) as emu:

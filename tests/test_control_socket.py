@@ -171,8 +171,8 @@ VMLCK_GROWTH_BOUND_KB = 16 * 1024  # one 8 MB locked stack per client would pass
 def test_hil_200_idle_connections_and_a_50_MB_line_leave_the_axes_enabled(tmp_path):
     from bench.control_socket import proc_status, send_big_line
     from daemon.config import default_config_path
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     sets = ["--set", 'hal.backend="emulator"', "--set", "hal.options.timeout_ms=100",
             "--set", "zenoh.enabled=false"]

@@ -15,10 +15,10 @@ import pytest
 
 from daemon.cli import main
 from daemon.config import Hal, load_config
-from daemon.experiments import emulator_process as EP
 from daemon.experiments import observer_offline as OF
 from daemon.experiments import quasistatic as QS
 from daemon.experiments.session import ExperimentRefused
+from plant_emulator import process as EP
 from plant_emulator.control_channel import request
 from plant_emulator.params import load_plant_params
 

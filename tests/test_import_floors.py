@@ -22,7 +22,7 @@ PACKAGES = ("hal", "plant_emulator", "daemon")
 #: Lowest first. A module may import modules on its own floor or below, never above.
 FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("hal", ("hal",)),                        # the contract and the backends that need nothing else
-    ("plant_emulator", ("plant_emulator",)),  # the physics; the daemon's design tools use its models
+    ("plant_emulator", ("plant_emulator",)),  # the physics: reached by the daemon only through hal
     ("base", ("daemon", "daemon.exit_codes", "daemon.extras", "daemon.progress", "daemon.config_locate",
               "daemon.timing", "daemon.systemd")),
     ("config", ("daemon.config", "daemon.net.config")),  # the config and the sections it composes
@@ -163,6 +163,15 @@ def test_every_module_is_on_a_floor_and_the_graph_is_real():
     assert "daemon.runtime.targets" in edges["daemon.runtime.control_socket"]
     assert {"daemon.net.service", "daemon.runtime.daemon"} <= edges["daemon.app"]  # function-local ones
     assert "hal" in edges["daemon.runtime.loop"]
+
+
+def test_the_daemon_reaches_the_plant_only_through_hal():
+    """daemon -> hal <- plant_emulator: not one daemon module imports plant_emulator (the design tools
+    ask hal.plant_model(), the demo hal.spawn_emulator(), the experiments hal.open_backend)."""
+    edges = imports(modules())
+    offenders = sorted(f"{m} -> {t}" for m, ts in edges.items() if m.startswith("daemon")
+                       for t in ts if t.startswith("plant_emulator"))
+    assert not offenders, offenders
 
 
 def test_no_import_runs_up_a_floor():

@@ -69,8 +69,8 @@ def test_lock_names_are_file_names_and_the_directory_is_configurable(tmp_path, m
 # -- HIL: two real daemons ---------------------------------------------------------------------------
 def test_hil_a_second_daemon_is_refused_and_leaves_the_first_untouched(tmp_path):
     from daemon.config import default_config_path
-    from daemon.experiments.emulator_process import emulator_process
     from daemon.runtime.process import daemon_process
+    from plant_emulator.process import emulator_process
 
     sock = tmp_path / "ctl.sock"
     with emulator_process(["x", "y"], seed=3, lockstep=False, watchdog_ms=100.0) as emu:

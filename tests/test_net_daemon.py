@@ -10,10 +10,10 @@ import pytest
 
 from daemon.config import default_config_path, load_config
 from daemon.demo.run import free_tcp_port
-from daemon.experiments.emulator_process import emulator_process
 from daemon.net.client import DaemonClient
 from daemon.net.telemetry_codec import GapTracker, decode_batch
 from daemon.runtime.process import daemon_process
+from plant_emulator.process import emulator_process
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from daemon.experiments.emulator_process import emulator_process, started
 from daemon.runtime.process import daemon_process
 from hal import wire
+from plant_emulator.process import emulator_process, started
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -32,9 +32,9 @@ import time
 
 import pytest
 
-from daemon.experiments.emulator_process import emulator_process
 from daemon.runtime.process import daemon_process
 from plant_emulator.control_channel import request as emu_request
+from plant_emulator.process import emulator_process
 
 pytestmark = pytest.mark.timeout(180)
 

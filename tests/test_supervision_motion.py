@@ -31,11 +31,11 @@ from collections.abc import Iterator
 import pytest
 
 from daemon.config import default_config_path, load_config
-from daemon.experiments.emulator_process import emulator_process
 from daemon.runtime import faults as F
 from daemon.runtime.process import daemon_process
 from hal import wire
 from plant_emulator.control_channel import request as emu_request
+from plant_emulator.process import emulator_process
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -144,7 +144,7 @@ def _can_rig(tmp: str) -> Iterator[Rig]:
     time): in real time the can backend's tick needs more than this shared 2-core VM gives it
     (compute p99 1.5 ms against the 1 ms period, 160 overruns in 5 s, following-error and
     TPDO-missing faults on plain moves), which would test the VM, not the supervision."""
-    from daemon.experiments.can_process import LOCKSTEP_TIMEOUTS, can_emulator_process
+    from plant_emulator.process import LOCKSTEP_TIMEOUTS, can_emulator_process
 
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     with can_emulator_process(AXES, seed=3, lockstep=True, initial_position_m=START_M) as emu:

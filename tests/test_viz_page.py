@@ -28,11 +28,11 @@ pytest.importorskip("websockets")
 
 from daemon.config import default_config_path, load_config
 from daemon.demo.run import free_tcp_port
-from daemon.experiments.emulator_process import emulator_process
 from daemon.net.client import DaemonClient
 from daemon.runtime.process import daemon_process
 from daemon.viz.process import viz_process
 from plant_emulator.control_channel import request as emu_request
+from plant_emulator.process import emulator_process
 from tests.cdp import chromium_page, chromium_path
 
 pytestmark = [pytest.mark.timeout(180),

@@ -12,10 +12,11 @@ Certified means, for the nominal plant of ``config/plant.toml``:
 2. ``limit_cycle.hold_ripple``: a step and hold in lockstep with lap = play = 0 whose hold shows no
    more than two sensor counts peak to peak.
 
-Dependency: the daemon reads the plant's parameters (and its linearisation) from ``plant_emulator``
-here only, lazily, for analysis (``hydrotrack tune``, the gain search, tests). The service's loop never
-imports this module. The plant owns its physics, so the linearisation lives with it; the loop
-assembly lives with the control code it linearises.
+Dependency: the daemon reads the plant's parameters (and its linearisation) through
+``hal.plant_model()`` (the ``hydrotrack.plant_model`` entry point that ``plant_emulator``
+registers), so ``daemon -> hal <- plant_emulator`` holds; only for analysis (``hydrotrack tune``,
+the gain search, tests). The service's loop never imports this module. The plant owns its physics,
+so the linearisation lives with it; the loop assembly lives with the control code it linearises.
 """
 
 from __future__ import annotations
@@ -90,13 +91,12 @@ class Certificate:
 def plant_params_for(cfg: DaemonConfig, plant_set: Sequence[str] = ()):
     """The plant the config's backend runs (its ``plant_config`` and ``plant_set`` options) + overrides."""
     import hal
-    from plant_emulator.params import load_plant_params
 
     opts = hal.plant_options(cfg.hal.backend, cfg.hal.options)
     extra = opts.get("plant_set") or []
     if isinstance(extra, str):
         extra = [extra]
-    return load_plant_params(opts.get("plant_config"), list(extra) + list(plant_set))
+    return hal.plant_model().load_plant_params(opts.get("plant_config"), list(extra) + list(plant_set))
 
 
 def positions_m(axis: AxisConfig) -> tuple[float, float, float]:
@@ -108,8 +108,9 @@ def linear_plants(axis: AxisConfig, plant_params, speeds_m_per_s: Sequence[float
                   ) -> tuple[list, list[str]]:
     """The plant linearised at every operating point (reusable across gain sets), and the points
     skipped because the valve cannot deliver that speed there."""
-    from plant_emulator.linear import linearise
+    import hal
 
+    linearise = hal.plant_model().linearise
     plants, skipped = [], []
     signed = sorted({s * v for v in speeds_m_per_s for s in (1.0, -1.0)}, key=lambda v: (abs(v), v))
     for x in positions_m(axis):

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (VISION_COMPUTER / "__main__.py").is_file():
         ap.error(f"the stand-in vision computer is not at {VISION_COMPUTER}: run the demo from a checkout "
                  "of the repository (make demo)")
-    from daemon.experiments.emulator_process import emulator_process
+    import hal
     from daemon.runtime.process import daemon_process
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -106,12 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     config = args.config or default_config_path()
     print(f"demo: emulator (real time), daemon (Zenoh {endpoint}), vision ({args.count} fish, one every "
           f"{args.pace_s} s)", flush=True)
-    with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0) as emu:
-        sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}",
+    # The emulator in its own process, in real time, with the amplifier's real 20 ms valve watchdog.
+    reach, stop_emulator = hal.spawn_emulator("emulator", ["x", "y"], {"seed": 1},
+                                              {"lockstep": False, "watchdog_ms": 20.0}, 1e-3)
+    with contextlib.ExitStack() as stack:
+        stack.callback(stop_emulator)
+        sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={reach['port']}",
                 "--set", f'zenoh.listen=["{endpoint}"]', "--record", str(telemetry)]
         with daemon_process(config, args.out / "ctl.sock", extra=sets) as d, \
                 maybe_viz(not args.no_viz, config, endpoint, args.out / "viz.log") as viz:
-            print(f"demo: daemon ready (pid {d.pid}), emulator pid {emu.pid}", flush=True)
+            print(f"demo: daemon ready (pid {d.pid}), emulator on 127.0.0.1:{reach['port']}", flush=True)
             if viz is not None:
                 print(f"demo: live view (hydrotrack viz, pid {viz.pid}): operator page {viz.page_url}  "
                       f"Foxglove {viz.foxglove_url} (layout config/foxglove-layout.json)", flush=True)
