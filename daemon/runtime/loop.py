@@ -64,6 +64,7 @@ _EV_RESET, _EV_COMMAND = int(TickEvent.RESET), int(TickEvent.COMMAND)
 _NONFINITE = int(FaultCode.CONTROL_NONFINITE)
 _INF = math.inf
 _HAL_DEVICE = int(FaultCode.HAL_DEVICE)
+_ABORT_FAULT = int(AbortReason.FAULT)
 
 
 #: How long after its start time a planned move may still be taken (see ``_apply_move``).
@@ -164,7 +165,7 @@ class ControlLoop:
 
     def _fault(self, slot: AxisSlot, code: int, t_s: float, a: float, b: float, detail: str = "") -> None:
         """Latch FAULT and make this tick's command for the axis the safe output."""
-        self._abort_target(slot, int(AbortReason.FAULT), t_s)
+        self._abort_target(slot, _ABORT_FAULT, t_s)
         slot.fault_code, slot.fault_a, slot.fault_b, slot.fault_detail = code, a, b, detail
         slot.fault_t_s = t_s
         slot.fault_mono_s = time.monotonic()
@@ -230,9 +231,14 @@ class ControlLoop:
                     self._fault(slot, _NONFINITE, t_s, NONFINITE_REFERENCE, p_m)
                     bad = True
         if bad:
-            for slot in self.slots:
-                if slot.state == _ENABLED or slot.state == _MOVING:
-                    self._disable(slot, t_s, int(AbortReason.FAULT))
+            self._stop_controlled(t_s)
+
+    def _stop_controlled(self, t_s: float) -> None:
+        """An axis faulted: every other controlled axis stops with it, in this same tick (the blade's
+        axes act together)."""
+        for slot in self.slots:
+            if slot.state == _ENABLED or slot.state == _MOVING:
+                self._disable(slot, t_s, _ABORT_FAULT)
 
     def _control_raised(self, err: BaseException, t_s: float) -> None:
         """The control step or the write raised on a bad number: every axis safe, the loop lives."""
@@ -298,10 +304,7 @@ class ControlLoop:
             if slot.serial and not slot.in_position:
                 self._track_target(slot, t_s, moving)
         if faulted_now:
-            # The other axes stop with it, in this same tick.
-            for slot in self.slots:
-                if slot.state == _ENABLED or slot.state == _MOVING:
-                    self._disable(slot, t_s, int(AbortReason.FAULT))
+            self._stop_controlled(t_s)
         if self.active_serial:
             self._check_target_done(t_s)
 
