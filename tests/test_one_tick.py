@@ -197,7 +197,9 @@ def test_open_loop_mode_drives_a_preset_current_and_hands_back_a_hold(cfg):
     assert ax.step(s, 3.0) == -lim
 
     loop, tick = _loop(cfg)
-    assert not _command(loop, tick, CommandKind.OPEN_LOOP, 0, SineCurrent(0.0, 1e-3, 1.0)).ok  # not enabled
+    r = _command(loop, tick, CommandKind.OPEN_LOOP, 0, SineCurrent(0.0, 1e-3, 1.0))
+    assert not r.ok and "open loop starts from an enabled axis" in r.reason  # not enabled
+    assert loop.slots[0].ctrl.open_loop is None and r.result == {"x": "unchanged"}
     assert _command(loop, tick, CommandKind.ENABLE).ok
     src = SineCurrent(loop.t_s + cfg.sample_period_s, 2e-3, 0.2)
     assert _command(loop, tick, CommandKind.OPEN_LOOP, 0, src).ok

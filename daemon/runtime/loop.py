@@ -463,8 +463,7 @@ class ControlLoop:
                 break
             st = slot.state
             if kind == CommandKind.ENABLE:
-                # INIT with a sample in hand (a lockstep experiment's first tick) enables like DISABLED:
-                # the sensor checks then judge that sample in this same tick, without start-up grace.
+                # INIT with a sample in hand enables like DISABLED (see the check above).
                 if samples is not None and (st == _DISABLED or (st == _INIT and samples[slot.index].seq >= 0)):
                     slot.ctrl.start(samples[slot.index], t_s)
                     slot.safety.restart_control()
@@ -496,7 +495,7 @@ class ControlLoop:
                 slot.ctrl.set_gains(cast(ControlGains, cmd.arg))
                 outcome[slot.name] = "gains set"
             elif kind == CommandKind.OPEN_LOOP:
-                self._open_loop(slot, cmd.arg, t_s, samples, refused)
+                self._open_loop(slot, cmd.arg, t_s, samples)
                 outcome[slot.name] = "open loop" if cmd.arg is not None else "closed loop"
         if kind == CommandKind.RESET and samples is not None and not refused:
             self.link_ok = True
@@ -504,14 +503,12 @@ class ControlLoop:
         self.events.record(_EV_COMMAND, t_s, cmd.axis, int(kind), 0, 0.0 if refused else 1.0)
         cmd.finish(not refused, "; ".join(refused))
 
-    def _open_loop(self, slot: AxisSlot, source, t_s: float, samples, refused: list[str]) -> None:
+    def _open_loop(self, slot: AxisSlot, source, t_s: float, samples) -> None:
         """Hand the axis's current to a preset reference (``source.current_at(t)``), or take it back
-        (None): the axis then holds where it is, closed loop. Sensors and soft limits stay supervised."""
+        (None): the axis then holds where it is, closed loop. Sensors and soft limits stay supervised.
+        ``_command`` has refused a hand-over unless every named axis is ENABLED."""
         st = slot.state
         if source is not None:
-            if st != _ENABLED:
-                refused.append(f"{slot.name} is {AxisState(st).name}: open loop starts from an enabled axis at rest")
-                return
             slot.ctrl.open_loop = source
             slot.gen += 1
             return
