@@ -5,7 +5,6 @@ queryables on the daemon's keys. A forger session on loopback answers ``targets`
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 from pathlib import Path
@@ -13,26 +12,18 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from daemon.cli import _add_config
 from daemon.config import load_config
-from daemon.net.cli import NOT_THE_DAEMON, REFUSED, add_net_parsers
+from daemon.net.cli import NOT_THE_DAEMON, REFUSED
 from daemon.net.keys import KeySpace
 from daemon.net.service import ZenohService
 from daemon.net.session import client_config
 from daemon.runtime.api import TargetResult
 from tests.net_support import FakeHandle, free_port
+from tests.test_net_cli import run_cli
 
 pytestmark = pytest.mark.timeout(60)
 
 DAEMON_ID = "d1a0e5"  # pinned in the config of the "pinned" deployment
-
-
-def run_cli(*argv: str) -> int:
-    p = argparse.ArgumentParser(prog="hydrotrack")
-    sub = p.add_subparsers(dest="command", required=True)
-    add_net_parsers(sub, _add_config)
-    args = p.parse_args(list(argv))
-    return args.func(args)
 
 
 def _json_out(out: str) -> dict:
