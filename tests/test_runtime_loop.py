@@ -101,11 +101,18 @@ def command(d: Daemon, name: str, **args):
     return cmd
 
 
+def enabled(cfg, settle_ticks: int = 0, **opts) -> tuple[Daemon, Tampering]:
+    """A daemon out of INIT, every axis enabled, then ``settle_ticks`` more ticks (by hand)."""
+    d, b = make(cfg, **opts)
+    ticks(d, 2)
+    assert command(d, "enable").ok
+    ticks(d, settle_ticks)
+    return d, b
+
+
 def moving(cfg, target_x_m: float) -> Daemon:
     """A daemon with its loop thread running, both axes enabled, x moving to ``target_x_m``."""
-    d, _ = make(cfg)
-    ticks(d, 2)
-    command(d, "enable")
+    d, _ = enabled(cfg)
     d.start_loop()
     assert d.submit_target(TargetRequest("a", {"x": target_x_m})).accepted
     return d
@@ -172,10 +179,7 @@ def test_target_refused_while_disabled_and_the_axis_stays(cfg):
     ("amplifier_failsafe", FaultCode.VALVE_FAILSAFE),
 ])
 def test_sensor_and_device_faults_latch_and_output_is_safe_in_the_same_tick(cfg, kind, expect):
-    d, b = make(cfg)
-    ticks(d, 2)
-    command(d, "enable")
-    ticks(d, 20)
+    d, b = enabled(cfg, 20)
     frozen = {}
 
     def corrupt(samples):
@@ -255,10 +259,7 @@ def test_position_beyond_a_soft_limit_faults_even_when_disabled(cfg):
 
 
 def test_valve_stuck_gives_a_following_error_fault(cfg):
-    d, b = make(cfg)
-    ticks(d, 2)
-    command(d, "enable")
-    ticks(d, 10)
+    d, b = enabled(cfg, 10)
 
     def stuck(commands):
         commands[0].current_A = 0.004  # the spool stays open whatever the loop asks
@@ -275,9 +276,7 @@ def test_valve_stuck_gives_a_following_error_fault(cfg):
 
 
 def test_link_lost_faults_every_axis_and_calls_safe(cfg):
-    d, b = make(cfg)
-    ticks(d, 2)
-    command(d, "enable")
+    d, b = enabled(cfg)
     b.fail_read = True
     ticks(d, 1)
     assert d.loop.states() == (AxisState.FAULT, AxisState.FAULT)

@@ -22,7 +22,7 @@ from daemon.runtime.mailbox import Command, CommandKind
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
 from hal import AxisCalibration, SensorSample
-from tests.test_runtime_loop import Tampering, command, make, ticks
+from tests.test_runtime_loop import Tampering, enabled
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -149,10 +149,7 @@ def test_end_stop_pressure_pattern_mid_stroke_faults_after_its_time(cfg, extende
 
 def test_frozen_sensor_in_the_loop_faults_with_safe_output_in_the_same_tick(cfg):
     """The issue's reproduction on the lockstep plant: enabled at 0.15 m, x frozen, move to 0.148."""
-    d, b = make(cfg)
-    ticks(d, 2)
-    command(d, "enable")
-    ticks(d, 100)
+    d, b = enabled(cfg, 100)
     held = {}
 
     def freeze(samples):
