@@ -60,7 +60,9 @@ def test_a_killed_holder_leaves_no_lock_behind(tmp_path):
 def test_lock_names_are_file_names_and_the_directory_is_configurable(tmp_path, monkeypatch):
     name = lock_name("socket", "/run/hydrotrack/../x y/" + "z" * 300)
     assert "/" not in name and len(name) < 200 and name.endswith(".lock")
-    assert lock_name("socket", "/a/b") != lock_name("socket", "/a_b") or True  # both valid names
+    # Two different paths are two different locks, however the unsafe characters map.
+    names = {lock_name("socket", v) for v in ("/a/b", "/a_b", "a_b", "_a_b", "a b", "a\tb")}
+    assert len(names) == 6 and all("/" not in n and n.startswith("socket-") for n in names)
     assert default_lock_dir(str(tmp_path)) == tmp_path
     monkeypatch.setenv("RUNTIME_DIRECTORY", "/run/hydrotrack:/run/other")
     assert str(default_lock_dir()) == "/run/hydrotrack"

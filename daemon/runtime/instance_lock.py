@@ -24,6 +24,7 @@ Where: ``loop.lock_dir``, else ``$RUNTIME_DIRECTORY`` (systemd's ``RuntimeDirect
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import re
@@ -55,11 +56,13 @@ def default_lock_dir(configured: str | None = None) -> Path:
 
 
 def lock_name(kind: str, value: str) -> str:
-    """A file name for one lock: ``<kind>-<value>.lock``, unsafe characters replaced."""
-    safe = _SAFE.sub("_", value).strip("_") or "_"
-    if len(safe) > _MAX_NAME:  # keep it a valid file name; the hash keeps long ones distinct
-        import hashlib
+    """A file name for one lock: ``<kind>-<value>.lock``, unsafe characters replaced.
 
+    A value the replacement changed or that is too long for a file name gets a hash of itself, so
+    two different values never share a lock: ``/a/b`` and ``/a_b`` both read ``a_b``, and one
+    daemon's socket must not refuse another's."""
+    safe = _SAFE.sub("_", value).strip("_") or "_"
+    if safe != value or len(safe) > _MAX_NAME:
         safe = safe[: _MAX_NAME - 17] + "-" + hashlib.sha256(value.encode()).hexdigest()[:16]
     return f"{kind}-{safe}.lock"
 
