@@ -11,6 +11,7 @@ import pytest
 from daemon.config import load_config
 from daemon.experiments.session import ExperimentRefused, experiment_session
 from daemon.runtime.instance_lock import InstanceLock
+from hal import HalOpenError
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -47,7 +48,7 @@ def test_the_lock_is_released_after_a_refusal_and_after_a_run(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     cfg = _config_on(port, tmp_path)
-    with pytest.raises(Exception):  # noqa: B017 - any open failure: no emulator listens there
+    with pytest.raises(HalOpenError, match="no emulator"):  # nothing listens there
         with experiment_session(cfg, "emulator", "x"):
             pass
     lock = InstanceLock.acquire(tmp_path, [("hal", f"udp:127.0.0.1:{port}")], config="the daemon")
