@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from daemon.runtime.payload import unknown_keys
+
 CONTROLLER_KINDS = ("pd", "afc")
 _ARGS = {"enable": ("axis",), "disable": ("axis",), "reset": ("axis",), "controller": ("kind",),
          "gains": (), "config": (), "status": ()}
@@ -25,11 +27,9 @@ def check_args(name: str, args: dict[str, Any], axes: Sequence[str]) -> dict[str
         raise CommandError(f"unknown command {name!r} (known: {', '.join(_ARGS)})")
     args = dict(args)
     allowed = _ARGS[name]
-    unknown = sorted(k for k in args if k not in allowed)
+    unknown = unknown_keys(args, allowed, "argument")
     if unknown:
-        known = ", ".join(allowed) if allowed else "none"
-        raise CommandError(f"{name}: unknown argument{'s' if len(unknown) > 1 else ''} "
-                           f"{', '.join(repr(k) for k in unknown)} (accepted: {known})")
+        raise CommandError(f"{name}: {unknown} (accepted: {', '.join(allowed) if allowed else 'none'})")
     if "axis" in args:
         axis = args["axis"]
         if axis is None:

@@ -108,6 +108,16 @@ def _no_constants(name: str) -> Any:
     raise PayloadError(NON_FINITE, f"payload contains {name}: values must be finite numbers (and {name} is not JSON)")
 
 
+def unknown_keys(keys: Iterable[str], known: Iterable[str], noun: str = "field") -> str:
+    """"" when every key is known, else ``unknown field 'a'`` / ``unknown fields 'a', 'b'`` (sorted):
+    the start of the reason every face gives for a name it does not accept."""
+    known = set(known)
+    unknown = sorted(k for k in keys if k not in known)
+    if not unknown:
+        return ""
+    return f"unknown {noun}{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}"
+
+
 def json_type(v: Any) -> str:
     if v is None:
         return "null"

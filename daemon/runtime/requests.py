@@ -23,7 +23,7 @@ from typing import Any
 
 from daemon.runtime.api import TargetRequest
 from daemon.runtime.command_args import CommandError, check_args
-from daemon.runtime.payload import PayloadError, decode_object, json_type
+from daemon.runtime.payload import PayloadError, decode_object, json_type, unknown_keys
 from daemon.runtime.targets import TargetValidator
 
 COMMANDS = ("status", "enable", "disable", "reset", "controller", "gains", "config", "move")
@@ -35,10 +35,9 @@ def move_request(validator: TargetValidator, req: Mapping[str, Any]) -> TargetRe
     """A ``move`` request's fields (``cmd`` removed) to a ``TargetRequest``, or the reason it is
     refused: a target's rules (finite numbers, known axes, inside the soft limits less the
     margin, bounded move time and velocity) plus no field a move does not know."""
-    unknown = sorted(k for k in req if k not in MOVE_FIELDS)
+    unknown = unknown_keys(req, MOVE_FIELDS)
     if unknown:
-        return (f"move: unknown field{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)} "
-                f"(known: {', '.join(MOVE_FIELDS)})")
+        return f"move: {unknown} (known: {', '.join(MOVE_FIELDS)})"
     positions = req.get("positions_m")
     if not isinstance(positions, dict) or not positions:
         return f"positions_m must be a non-empty object {{axis: metres}}, got {json_type(positions)}"

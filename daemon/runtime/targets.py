@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from daemon.runtime.api import TargetRequest, TargetResult
-from daemon.runtime.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object
+from daemon.runtime.payload import ENCODING, JSON, NON_FINITE, SCHEMA, PayloadError, decode_object, unknown_keys
 from daemon.runtime.payload import json_type as _json_type
 
 # Rejection codes (stable, for machines; the reason is for people).
@@ -161,11 +161,9 @@ class TargetValidator:
             return rej.reason
 
     def request(self, tid: str, obj: Mapping[str, Any], arrival_ns: int | None = None) -> TargetRequest:
-        unknown = sorted(k for k in obj if k not in self.known_fields)
+        unknown = unknown_keys(obj, self.known_fields)
         if unknown:
-            names = ", ".join(repr(k) for k in unknown)
-            raise _Reject(SCHEMA, f"unknown field{'s' if len(unknown) > 1 else ''} {names} "
-                                  f"(known: {', '.join(self.known_fields)})")
+            raise _Reject(SCHEMA, f"{unknown} (known: {', '.join(self.known_fields)})")
         positions: dict[str, float] = {}
         for fname, axis in self.axis_fields.items():
             if fname not in obj:
