@@ -24,11 +24,12 @@ from typing import TextIO
 
 import numpy as np
 
-from daemon.runtime.telemetry import TelemetryRing
+from daemon.runtime.telemetry import HEAD_PIN, TelemetryRing
 
 PERIOD_S = 0.02
 #: Appended to the ring's columns in every row (see the module docstring).
 MARK_COLUMNS = ("skipped_ticks", "lost_rows")
+_TICK = HEAD_PIN["tick"]  # the ring's pin table, not a counted index
 
 
 class CsvRecorder:
@@ -54,7 +55,7 @@ class CsvRecorder:
 
     def _tick_before(self, cursor: int) -> int | None:
         rows, _, lost = self.ring.read(cursor - 1, max_rows=1)
-        return int(rows[0, 0]) if len(rows) and not lost else None
+        return int(rows[0, _TICK]) if len(rows) and not lost else None
 
     def start(self, background: bool = True) -> None:
         """Open the file and write the header; ``background``: a thread calls ``flush()`` every
@@ -81,7 +82,7 @@ class CsvRecorder:
             self.log.warning("recorder lost rows", lost=lost)
         if not len(rows):
             return
-        ticks = rows[:, 0].astype(np.int64)
+        ticks = rows[:, _TICK].astype(np.int64)
         prev = np.empty_like(ticks)
         prev[1:] = ticks[:-1]
         prev[0] = ticks[0] - 1 - lost if self._prev_tick is None else self._prev_tick
