@@ -113,7 +113,6 @@ class ControlLoop:
         self.period_s = cfg.sample_period_s
         # Simulated time (lockstep) or real time: the clock says, not the backend's name or kind.
         self.simulated = bool(clock.simulated)
-        self._dev_faults: Sequence[str] = backend.faults()
         self.slots = tuple(
             AxisSlot(i, name, AxisControl(name, cfg.axes[name], cfg.sample_period_s, kind),
                      AxisSafety(cfg.axes[name], backend.calibration(name), cfg.sample_period_s))
@@ -198,9 +197,9 @@ class ControlLoop:
             self.pending_move = None
             self._apply_move(pm, t_s)
         if samples is not None:
-            self._dev_faults = backend.faults()
+            dev = backend.faults()
             try:
-                self._control(samples, t_s)
+                self._control(samples, dev, t_s)
             except (ArithmeticError, ValueError) as err:  # a NaN/overflow the step could not take
                 self._control_raised(err, t_s)
             self._guard_outputs(t_s)
@@ -244,9 +243,9 @@ class ControlLoop:
         """The control step or the write raised on a bad number: every axis safe, the loop lives."""
         self.fault_all(FaultCode.CONTROL_NONFINITE, t_s, NONFINITE_RAISED, 0.0, type(err).__name__)
 
-    def _control(self, samples: Sequence, t_s: float) -> None:
+    def _control(self, samples: Sequence, dev: Sequence[str], t_s: float) -> None:
+        """``dev``: the backend's fault channel this tick, a device's reason per axis ("" if none)."""
         faulted_now = False
-        dev = self._dev_faults
         for slot in self.slots:
             s = samples[slot.index]
             slot.sample = s
