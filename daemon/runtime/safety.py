@@ -173,8 +173,7 @@ class AxisSafety:
         self.last_new_s = t_s
         self.have_prev = False
         self.prev_x_m = self.prev_t_s = 0.0
-        self.following_since_s = self.saturated_since_s = -1.0
-        self.restart_motion()
+        self.restart_control()
 
     def restart_control(self) -> None:
         """An axis just enabled: the control checks start afresh."""
