@@ -55,7 +55,8 @@ def test_hil_emulator_killed_and_restarted_on_the_same_port_reset_brings_the_axe
             time.sleep(2.0)  # the old emulator's seq runs to ~2000: the old code refused reset this long
             emu.proc.kill()
             st = _wait_state(d, "FAULT", 3.0)
-            assert {f["code"] for f in st["faults"]} <= {"hal_link_lost", "sensor_stale"}
+            codes = {f["code"] for f in st["faults"]}
+            assert codes and codes <= {"hal_link_lost", "sensor_stale"}, st["faults"]  # FAULT says why
             time.sleep(0.3)  # past the 100 ms link time-out: the backend has declared the link lost
             r = d.request("reset")
             assert not r["ok"], r  # nobody there: refused, link still down
