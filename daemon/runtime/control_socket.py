@@ -89,6 +89,8 @@ class ControlServer:
         self.handle = handle
         self.cfg = cfg
         self.log = log
+        self._validator = TargetValidator.from_config(cfg)  # the Zenoh face's target rules, built once
+        self._axes = tuple(cfg.axes)
         self.max_connections = int(cfg.loop.control_max_connections if max_connections is None else max_connections)
         self.idle_timeout_s = float(cfg.loop.control_idle_timeout_s if idle_timeout_s is None else idle_timeout_s)
         self._sock: socket.socket | None = None
@@ -251,10 +253,7 @@ class ControlServer:
 
     def handle_request(self, line: bytes) -> dict[str, Any]:
         """The reply to one request line; never raises (``requests.handle_line``)."""
-        validator = getattr(self, "_validator", None)
-        if validator is None:
-            validator = self._validator = TargetValidator.from_config(self.cfg)
-        return requests.handle_line(line, self.handle, validator, tuple(self.cfg.axes), self.log)
+        return requests.handle_line(line, self.handle, self._validator, self._axes, self.log)
 
     def close(self) -> None:
         """Stop serving; remove the socket file only if this server created it (it never removes a
