@@ -38,6 +38,7 @@ from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.runtime.events import AbortReason, EventRing, TickEvent
 from daemon.runtime.faults import NONFINITE_CURRENT, NONFINITE_RAISED, NONFINITE_REFERENCE, FaultCode, fault_message
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
+from daemon.runtime.planner import machine_fault_reason
 from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
 from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, TelemetryRing
@@ -430,9 +431,9 @@ class ControlLoop:
         cmd.result = outcome
         # Check every axis first.
         if kind == CommandKind.ENABLE:
-            faulted = [s.name for s in self.slots if s.state == _FAULT]
+            faulted = machine_fault_reason(self.slots)
             if faulted:  # the machine is FAULT: no axis is enabled until reset, named or not
-                refused.append(f"the machine is FAULT ({', '.join(faulted)} in FAULT): reset first")
+                refused.append(faulted)
             elif samples is None:
                 refused.append(f"HAL link down ({self.link_error})")
             for slot in targets:
