@@ -11,13 +11,11 @@ column); in real time from the telemetry ring (the columns the row carries; the 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from daemon.config import CompareExperiment, DaemonConfig
+from daemon.config import CompareExperiment
 from daemon.control.controllers import ControlGains
 from daemon.experiments.record import Recording
 from daemon.experiments.session import ExperimentAborted, Session
@@ -39,18 +37,6 @@ class MovePlan:
     @classmethod
     def from_experiment(cls, e: CompareExperiment) -> MovePlan:
         return cls(e.start_m, e.start_m + e.distance_m, e.duration_s, e.hold_before_s, e.hold_after_s)
-
-
-def hal_options(cfg: DaemonConfig, backend: str, plant_set: Sequence[str], seed: int,
-                start_m: float | None) -> dict[str, Any]:
-    """The configured options of ``backend`` with the plant's seed, overrides and start (an in-process plant)."""
-    opts: dict[str, Any] = dict(cfg.hal.options) if backend == cfg.hal.backend else {}
-    if plant_set:
-        opts["plant_set"] = list(opts.get("plant_set", [])) + list(plant_set)
-    opts["seed"] = seed
-    if start_m is not None:
-        opts["initial_position_m"] = start_m
-    return opts
 
 
 def run_move(ses: Session, plan: MovePlan, gains: ControlGains | None = None, settle_s: float = 0.3,
@@ -128,4 +114,4 @@ def _run_move_realtime(ses: Session, plan: MovePlan) -> Recording:
     return rec
 
 
-__all__ = ["MovePlan", "hal_options", "run_move"]
+__all__ = ["MovePlan", "run_move"]
