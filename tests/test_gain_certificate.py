@@ -23,8 +23,11 @@ from daemon.control.gains import control_gains
 from daemon.control.limit_cycle import hold_ripple
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
-NOT_YET = pytest.mark.xfail(strict=True, reason="no gain set with K2 >= 0 is certifiable on the present plant "
-                                                "at 0.02 m/s and zero delay (see the module docstring)")
+# raises=AssertionError: only the certificate's own verdict counts as the expected failure; a crash in
+# certify() (a TypeError, a changed signature) fails the suite instead of hiding behind the mark.
+NOT_YET = pytest.mark.xfail(strict=True, raises=AssertionError,
+                            reason="no gain set with K2 >= 0 is certifiable on the present plant "
+                                   "at 0.02 m/s and zero delay (see the module docstring)")
 
 
 @NOT_YET
