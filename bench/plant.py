@@ -47,43 +47,32 @@ def integrator(seconds: float = 2.0) -> dict[str, float]:
 
 
 def realtime_factor(seconds: float = 5.0) -> dict[str, float]:
-    import hal
+    from bench._loop import enabled_plant_loop
     from daemon.config import load_config
-    from daemon.runtime.loop import ControlLoop
-    from daemon.runtime.mailbox import Command, CommandKind
-    from daemon.timing.clock import LockstepClock
     from plant_emulator.model import AxisPlant
     from plant_emulator.params import load_plant_params
 
     cfg = load_config()
 
     # The in-process plant, driven by the daemon's own tick (supervision and telemetry included).
-    name = next(n for n in hal.available() if hal.backend_class(n).takes_plant_options)
-    b = hal.open_backend(name, list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
-    clock = LockstepClock(cfg.sample_period_s)
-    loop = ControlLoop(cfg, b, clock)
-    for _ in range(2):  # INIT -> DISABLED, then enabled
-        loop.tick(clock.wait_next())
-        loop.post(Command(CommandKind.ENABLE))
-    loop.tick(clock.wait_next())
-    t0 = loop.t_s
-    # Not strict: the first two axes get a target; any further configured axis stays where it is.
-    for slot, x in zip(loop.slots, (0.2, 0.1), strict=False):
-        slot.ctrl.follow(slot.ctrl.plan(x, t0 + cfg.sample_period_s))
-    t_end = t0 + seconds
-    n = 0
-    ctrl_ns = 0
-    w0 = time.perf_counter()
-    while loop.t_s < t_end:
-        t = clock.wait_next()
-        c0 = time.perf_counter_ns()
-        loop.tick(t)  # read, supervise, control, write (the plant steps in write), telemetry
-        ctrl_ns += time.perf_counter_ns() - c0
-        n += 1
-    wall = time.perf_counter() - w0
-    if any(s.fault_code for s in loop.slots):
-        raise RuntimeError("an axis faulted during the benchmark")
-    b.close()
+    with enabled_plant_loop(cfg) as (loop, clock):
+        t0 = loop.t_s
+        # Not strict: the first two axes get a target; any further configured axis stays where it is.
+        for slot, x in zip(loop.slots, (0.2, 0.1), strict=False):
+            slot.ctrl.follow(slot.ctrl.plan(x, t0 + cfg.sample_period_s))
+        t_end = t0 + seconds
+        n = 0
+        ctrl_ns = 0
+        w0 = time.perf_counter()
+        while loop.t_s < t_end:
+            t = clock.wait_next()
+            c0 = time.perf_counter_ns()
+            loop.tick(t)  # read, supervise, control, write (the plant steps in write), telemetry
+            ctrl_ns += time.perf_counter_ns() - c0
+            n += 1
+        wall = time.perf_counter() - w0
+        if any(s.fault_code for s in loop.slots):
+            raise RuntimeError("an axis faulted during the benchmark")
     plant = AxisPlant(load_plant_params(), seed=1)
     w1 = time.perf_counter()
     for _ in range(int(seconds / 1e-3)):

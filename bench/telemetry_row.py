@@ -15,27 +15,15 @@ from bench import BenchOptions, benchmark
 
 
 def run(rows: int = 200_000, repeats: int = 7) -> dict[str, float]:
-    import hal
+    from bench._loop import enabled_plant_loop
     from daemon.config import load_config
-    from daemon.runtime.loop import ControlLoop
-    from daemon.runtime.mailbox import Command, CommandKind
-    from daemon.timing.clock import LockstepClock
 
     cfg = load_config()
-    name = next(n for n in hal.available() if hal.backend_class(n).takes_plant_options)
-    b = hal.open_backend(name, list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
-    try:
-        clock = LockstepClock(cfg.sample_period_s)
-        loop = ControlLoop(cfg, b, clock)
-        for _ in range(2):  # INIT -> DISABLED, then enabled
-            loop.tick(clock.wait_next())
-            loop.post(Command(CommandKind.ENABLE))
-        for _ in range(50):
+    with enabled_plant_loop(cfg) as (loop, clock):
+        for _ in range(49):  # 52 ticks in all before the row is timed
             loop.tick(clock.wait_next())
         record = loop._record
         per_row_ns = [timeit.timeit(lambda: record(0.5), number=rows) / rows * 1e9 for _ in range(repeats)]
-    finally:
-        b.close()
     return {"axes": len(cfg.axes), "rows": rows, "repeats": repeats, "min_ns_per_row": min(per_row_ns),
             "median_ns_per_row": statistics.median(per_row_ns)}
 
