@@ -73,12 +73,10 @@ def _session(d, moves, kind: str, hold_s: float) -> list[dict]:
              "pattern_ms": sl.safety.peak_pattern_s * 1e3} for sl in loop.slots]
 
 
-def _lockstep(kind: str, plant_set) -> list[dict]:
-    from daemon.config import load_config
+def _run_daemon(cfg, kind: str) -> list[dict]:
+    """The daemon on ``cfg``, its loop started, the moves run; always closed."""
     from daemon.runtime.daemon import Daemon
 
-    sets = [f"hal.options.plant_set={list(plant_set)!r}".replace("'", '"')] if plant_set else []
-    cfg = load_config(None, sets)
     d = Daemon(cfg)
     d.open()
     try:
@@ -88,21 +86,21 @@ def _lockstep(kind: str, plant_set) -> list[dict]:
         d.close()
 
 
+def _lockstep(kind: str, plant_set) -> list[dict]:
+    from daemon.config import load_config
+
+    sets = [f"hal.options.plant_set={list(plant_set)!r}".replace("'", '"')] if plant_set else []
+    return _run_daemon(load_config(None, sets), kind)
+
+
 def _realtime(kind: str, plant_set) -> list[dict]:
     from daemon.config import load_config
-    from daemon.runtime.daemon import Daemon
     from plant_emulator.process import emulator_process
 
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=100.0, plant_set=plant_set,
                           initial_position_m=0.15) as emu:
         cfg = load_config(None, ["hal.backend=emulator", f"hal.options.port={emu.port}", "hal.options.timeout_ms=100"])
-        d = Daemon(cfg)
-        d.open()
-        try:
-            d.start_loop()
-            return _session(d, MOVES, kind, 0.5)
-        finally:
-            d.close()
+        return _run_daemon(cfg, kind)
 
 
 @benchmark("supervision")
