@@ -11,6 +11,7 @@ import pytest
 from daemon.config import load_config
 from daemon.experiments.session import ExperimentRefused, experiment_session
 from daemon.runtime.instance_lock import InstanceLock
+from hal import HalOpenError
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -40,15 +41,16 @@ def test_an_experiment_on_the_running_daemons_link_is_refused_and_sends_nothing(
         machine.close()
 
 
-def test_the_lock_is_released_after_a_refusal_and_after_a_run(tmp_path):
+def test_the_lock_is_released_when_the_backend_fails_to_open(tmp_path):
     # With nobody holding the endpoint the experiment takes it (and then fails to reach the absent
     # emulator); afterwards the lock is free again for the daemon.
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     cfg = _config_on(port, tmp_path)
-    with pytest.raises(Exception):  # noqa: B017 - any open failure: no emulator listens there
+    # The lock was taken (before_open) and the open then failed: no emulator listens there.
+    with pytest.raises(HalOpenError, match="no emulator"):
         with experiment_session(cfg, "emulator", "x"):
-            pass
+            pytest.fail("the experiment started without an emulator")
     lock = InstanceLock.acquire(tmp_path, [("hal", f"udp:127.0.0.1:{port}")], config="the daemon")
     lock.release()
