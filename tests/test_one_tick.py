@@ -178,13 +178,20 @@ def test_telemetry_rows_carry_the_pressures_of_the_sample_the_tick_used(cfg):
     loop.post(Command(CommandKind.OPEN_LOOP, 0, SineCurrent(loop.t_s, 0.004, 0.05)))  # pressures move
     base = len(HEAD_FIELDS)
     k_ph, k_pr = base + AXIS_FIELDS.index("p_head_Pa"), base + AXIS_FIELDS.index("p_rod_Pa")
+    moved = 0
     for _ in range(50):
         s = loop.backend.read()[0]
-        used = (s.p_head_Pa, s.p_rod_Pa)
+        used, t_used = (s.p_head_Pa, s.p_rod_Pa), s.t_s
         tick()
-        rows, _, _ = loop.telemetry.read(loop.telemetry.written - 1)
+        rows, _cursor, lost = loop.telemetry.read(loop.telemetry.written - 1)
+        assert lost == 0
         assert (rows[-1, k_ph], rows[-1, k_pr]) == used
-        assert loop.slots[0].sample.p_head_Pa != used[0] or loop.slots[0].sample.p_rod_Pa != used[1] or _ == 0
+        # The sample the tick used was updated in place to the next instant, and on most ticks its
+        # pressures moved (one count of quantisation may hold them): the row had a wrong value to take.
+        now = loop.slots[0].sample
+        assert now.t_s > t_used
+        moved += (now.p_head_Pa, now.p_rod_Pa) != used
+    assert moved >= 40  # 49 of 50 on the seeded plant
 
 
 def test_open_loop_mode_drives_a_preset_current_and_hands_back_a_hold(cfg):
