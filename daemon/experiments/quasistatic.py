@@ -51,7 +51,7 @@ from daemon.experiments.session import (
 )
 from daemon.experiments.signals import Signals
 from daemon.runtime.mailbox import Command, CommandKind
-from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
+from daemon.runtime.telemetry import HEAD_PIN, axis_column
 
 COLUMNS = {
     "t": "s", "current": "A", "x": "m", "p_head": "Pa", "p_rod": "Pa", "f_applied": "N",
@@ -160,9 +160,8 @@ def _run_realtime(ses, sig: Signals, n: int, amp_A: float, period_s: float, lo: 
     assumes; a deadline the loop skipped (late, under load) is filled by holding the row before it,
     which is what the valve did (it held its command) and what the sensors last said."""
     ring = ses.loop.telemetry
-    base = len(HEAD_FIELDS) + ses.index * len(AXIS_FIELDS)
-    cols = [(col, base + AXIS_FIELDS.index(fld)) for col, fld in _FROM_ROW.items()]
-    k_x = base + AXIS_FIELDS.index("position_m")
+    cols = [(col, axis_column(ses.index, fld)) for col, fld in _FROM_ROW.items()]
+    k_x, k_tick, k_t = axis_column(ses.index, "position_m"), HEAD_PIN["tick"], HEAD_PIN["t_s"]
     dt = ses.dt_s
     t0 = ses.loop.t_s + ses.cfg.loop.target_apply_margin_s
     cursor = ring.written
@@ -175,11 +174,11 @@ def _run_realtime(ses, sig: Signals, n: int, amp_A: float, period_s: float, lo: 
         if lost:
             raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
         for r in rows:
-            if r[1] < t0 - 0.5 * dt:
+            if r[k_t] < t0 - 0.5 * dt:
                 continue
             if k0 is None:
-                k0 = int(r[0])
-            k = int(r[0]) - k0
+                k0 = int(r[k_tick])
+            k = int(r[k_tick]) - k0
             if k >= n:
                 done = True
                 break

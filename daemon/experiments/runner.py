@@ -19,7 +19,7 @@ from daemon.config import CompareExperiment
 from daemon.control.controllers import ControlGains
 from daemon.experiments.record import Recording
 from daemon.experiments.session import ExperimentAborted, Session
-from daemon.runtime.telemetry import AXIS_FIELDS, HEAD_FIELDS
+from daemon.runtime.telemetry import HEAD_PIN, axis_column
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,19 +98,18 @@ def _run_move_realtime(ses: Session, plan: MovePlan) -> Recording:
         chunks.append(rows)
         if pm.done and not pm.ok:
             raise ExperimentAborted(f"axis {ses.axis_name}: the move was not taken ({pm.reason})")
-        if rows.size and rows[-1, 1] >= t_end:
+        if rows.size and rows[-1, HEAD_PIN["t_s"]] >= t_end:
             break
         time.sleep(0.0)
     rows = np.concatenate(chunks)
-    base = len(HEAD_FIELDS) + ses.index * len(AXIS_FIELDS)
-    t = rows[:, 1]
+    t = rows[:, HEAD_PIN["t_s"]]
     keep = (t >= t0 - 0.5 * ses.dt_s) & (t <= t_end + 0.5 * ses.dt_s)
     rows = rows[keep]
     rec = Recording(len(rows))
     rec.n = len(rows)
-    rec.data["t"][:] = rows[:, 1]
+    rec.data["t"][:] = rows[:, HEAD_PIN["t_s"]]
     for col, fld in _FROM_ROW.items():
-        rec.data[col][:] = rows[:, base + AXIS_FIELDS.index(fld)]
+        rec.data[col][:] = rows[:, axis_column(ses.index, fld)]
     return rec
 
 
