@@ -125,9 +125,9 @@ class Progress:
 class Session:
     """One open backend, the daemon's control loop on it, the experiment axis picked out."""
 
-    def __init__(self, cfg: DaemonConfig, backend: HalBackend, axis_name: str, hal_name: str,
+    def __init__(self, cfg: DaemonConfig, backend: HalBackend, axis_name: str,
                  kind: ControllerKind | None = None) -> None:
-        self.cfg, self.backend, self.axis_name, self.hal_name = cfg, backend, axis_name, hal_name
+        self.cfg, self.backend, self.axis_name = cfg, backend, axis_name
         self.index = list(backend.axes).index(axis_name)
         self.simulated = bool(backend.lockstep)
         dt = cfg.sample_period_s
@@ -143,8 +143,8 @@ class Session:
         self.planner = Planner(self.loop)
         # Ground truth pairs with each tick's sample in lockstep; in real time the experiment reads the
         # telemetry ring, which carries none (so nothing is subscribed for the tick to decode).
-        self.truth_samples = tuple(backend.truth()) if self.simulated else ()
-        ts = self.truth_samples[self.index] if self.truth_samples else None
+        truth = tuple(backend.truth()) if self.simulated else ()
+        ts = truth[self.index] if truth else None
         self.truth = None if ts is None else (
             lambda: (ts.position_m, ts.velocity_m_per_s, ts.acceleration_m_per_s2, ts.friction_N, ts.spool))
         self._thread: threading.Thread | None = None
@@ -177,9 +177,6 @@ class Session:
     def next_t(self) -> float:
         """Lockstep: the time of the next tick (the plant's time of the sample it will read)."""
         return self.backend.read()[0].t_s
-
-    def now_s(self) -> float:
-        return self.loop.t_s
 
     # -- ticking -----------------------------------------------------------------------------------
     def step(self) -> None:
@@ -456,7 +453,7 @@ def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plan
             raise ExperimentRefused(f"--realtime: the {hal_name!r} backend runs in lockstep")
         if lockstep_only and not backend.lockstep:
             raise ExperimentRefused(f"the {hal_name!r} backend runs in real time, and {lockstep_only}")
-        session = Session(cfg, backend, axis_name, hal_name, kind)
+        session = Session(cfg, backend, axis_name, kind)
         try:
             yield session
         finally:
