@@ -364,10 +364,10 @@ def test_every_experiment_refuses_a_faulted_axis_or_one_outside_its_soft_limits(
 def test_session_aborts_with_the_valves_safe_when_the_axis_runs_past_a_soft_limit(cfg):
     """The net under every experiment: an axis driven beyond a soft limit by more than its supervision
     margin stops the run (here an open-loop current of 20 mA towards the upper limit)."""
-    from daemon.experiments.session import lockstep_session
+    from daemon.experiments.session import experiment_session
 
     margin = cfg.axes["x"].safety.soft_limit_margin_m
-    with lockstep_session(cfg, "embedded", "x", start_m=0.28) as ses:
+    with experiment_session(cfg, "embedded", "x", start_m=0.28) as ses:
         ses.preflight()
         with pytest.raises(ExperimentAborted, match="outside the soft limits by more than the margin"):
             for _ in range(2000):

@@ -471,8 +471,5 @@ def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plan
                                 "(client stalled in wall time): the recording is not the commanded one")
 
 
-#: The name the tests and older callers know.
-lockstep_session = experiment_session
-
 __all__ = ["ConstantCurrent", "ExperimentAborted", "ExperimentRefused", "Progress", "Session", "SineCurrent",
-           "experiment_options", "experiment_session", "lockstep_session", "require_inside"]
+           "experiment_options", "experiment_session", "require_inside"]
