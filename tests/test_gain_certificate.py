@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from daemon.config import load_config
-from daemon.control.certificate import certify
+from daemon.control.certificate import certify, configured_plant_set, plant_params_for
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
 from daemon.control.limit_cycle import hold_ripple
@@ -58,3 +58,16 @@ def test_shipped_gains_are_certified_with_one_or_two_samples_of_delay(config, ki
         assert cert.ok, (name, cert.worst, cert.ripple)
         for d in (1, 2):
             assert hold_ripple(cfg, name, gains, delay_samples=d).settled, (name, d)
+
+
+def test_a_plant_set_given_as_one_string_is_one_override():
+    """``hal.options.plant_set`` may be one string (the backends take it so); the certificate's
+    lap-free run used to split it into characters ('override 'l' is not of the form ...')."""
+    one = load_config(CONFIG / "hydrotrack.toml", ['hal.options.plant_set="load.moving_mass_kg=40"'])
+    listed = load_config(CONFIG / "hydrotrack.toml", ['hal.options.plant_set=["load.moving_mass_kg=40"]'])
+    assert configured_plant_set(one) == configured_plant_set(listed) == ["load.moving_mass_kg=40"]
+    gains = control_gains(one.axes["x"], ControllerKind.PD, one.sample_period_s)
+    a = certify(one, "x", gains, delays=(1,), with_margins=False)
+    b = certify(listed, "x", gains, delays=(1,), with_margins=False)
+    assert a.rows == b.rows and a.ripple == b.ripple
+    assert plant_params_for(one).load.moving_mass_kg == 40.0

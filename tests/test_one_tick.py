@@ -25,7 +25,7 @@ from daemon.control.controllers import ControllerKind
 from daemon.experiments import compare as C
 from daemon.experiments import observer_offline as OF
 from daemon.experiments import quasistatic as QS
-from daemon.experiments.session import ExperimentRefused, SineCurrent
+from daemon.experiments.session import ExperimentRefused, SineCurrent, experiment_options
 from daemon.runtime.faults import FaultCode
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import ApplyMove, Command, CommandKind
@@ -355,3 +355,10 @@ def test_the_cli_takes_realtime_and_says_why_it_cannot(capsys):
     assert "--realtime: the 'embedded' backend runs in lockstep" in capsys.readouterr().err
     assert main(["experiment", "observer-offline", "--hal", "emulator", "--realtime", "--no-out", "--quiet"]) == FAILED
     assert "refused: --realtime: the sinusoid experiments read the live observer" in capsys.readouterr().err
+
+
+def test_experiment_options_keep_a_configured_plant_set_string_whole():
+    """``--plant-set`` adds to the configured overrides; one configured string is one override."""
+    cfg = load_config(None, ['hal.options.plant_set="load.moving_mass_kg=40"'])
+    opts = experiment_options(cfg, cfg.hal.backend, ["friction.coulomb_N=250"], 1, None)
+    assert opts["plant_set"] == ["load.moving_mass_kg=40", "friction.coulomb_N=250"]

@@ -88,15 +88,22 @@ class Certificate:
                            gm, math.nan, pm, math.nan)
 
 
+def configured_plant_set(cfg: DaemonConfig) -> list[str]:
+    """The ``plant_set`` overrides the config's backend runs its plant with, as a list: the option
+    may be one string (``plant_set = "load.moving_mass_kg=40"``), which ``list()`` would split into
+    characters."""
+    import hal
+
+    extra = hal.plant_options(cfg.hal.backend, cfg.hal.options).get("plant_set") or []
+    return [extra] if isinstance(extra, str) else list(extra)
+
+
 def plant_params_for(cfg: DaemonConfig, plant_set: Sequence[str] = ()):
     """The plant the config's backend runs (its ``plant_config`` and ``plant_set`` options) + overrides."""
     import hal
 
     opts = hal.plant_options(cfg.hal.backend, cfg.hal.options)
-    extra = opts.get("plant_set") or []
-    if isinstance(extra, str):
-        extra = [extra]
-    return hal.plant_model().load_plant_params(opts.get("plant_config"), list(extra) + list(plant_set))
+    return hal.plant_model().load_plant_params(opts.get("plant_config"), configured_plant_set(cfg) + list(plant_set))
 
 
 def positions_m(axis: AxisConfig) -> tuple[float, float, float]:
@@ -157,9 +164,7 @@ def certify(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: S
     cert = certify_linear(axis, gains, plant_params_for(cfg, plant_set), cfg.sample_period_s,
                           with_margins=with_margins, **kw)
     if limit_cycle:
-        import hal
         from daemon.control.limit_cycle import hold_ripple
 
-        extra = list(hal.plant_options(cfg.hal.backend, cfg.hal.options).get("plant_set") or [])
-        cert = replace(cert, ripple=hold_ripple(cfg, axis_name, gains, extra + list(plant_set)))
+        cert = replace(cert, ripple=hold_ripple(cfg, axis_name, gains, configured_plant_set(cfg) + list(plant_set)))
     return cert

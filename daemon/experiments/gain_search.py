@@ -28,7 +28,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-import hal
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
@@ -95,15 +94,14 @@ def _evaluate(args: tuple) -> Candidate:
 
 def _certificate(cfg: DaemonConfig, plant_set: Sequence[str], gains, plants) -> tuple[bool, float, float]:
     """(certified, worst pole radius, lap- and play-free hold peak-to-peak or nan if not run)."""
-    from daemon.control.certificate import certify_linear
+    from daemon.control.certificate import certify_linear, configured_plant_set
     from daemon.control.limit_cycle import hold_ripple
 
     name = cfg.experiments.compare.axis
     cert = certify_linear(cfg.axes[name], gains, None, cfg.sample_period_s, with_margins=False, plants=plants)
     if not cert.linear_ok:
         return False, cert.worst.radius, math.nan
-    extra = list(hal.plant_options(cfg.hal.backend, cfg.hal.options).get("plant_set") or [])
-    r = hold_ripple(cfg, name, gains, extra + list(plant_set))
+    r = hold_ripple(cfg, name, gains, configured_plant_set(cfg) + list(plant_set))
     return r.settled, cert.worst.radius, r.position_pp_m
 
 

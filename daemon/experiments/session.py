@@ -395,7 +395,9 @@ def experiment_options(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str
     plant: dict[str, Any] = ({k: v for k, v in cfg.hal.options.items() if k in PLANT_OPTIONS}
                              if base_cls is not None and base_cls.takes_plant_options else {})
     if plant_set:
-        plant["plant_set"] = list(plant.get("plant_set", [])) + list(plant_set)
+        configured_set = plant.get("plant_set") or []  # one string or a list of them
+        plant["plant_set"] = ([configured_set] if isinstance(configured_set, str) else list(configured_set)) + list(
+            plant_set)
     plant["seed"] = seed
     if start_m is not None and not (keep_configured_start and "initial_position_m" in plant):
         plant["initial_position_m"] = start_m
