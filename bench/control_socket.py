@@ -48,7 +48,8 @@ def open_idle(path: Path, n: int) -> tuple[list[socket.socket], int]:
     for s in socks:
         s.setblocking(False)
         try:
-            closed = s.recv(4096) is not None  # an error line (or EOF): the daemon refused it
+            s.recv(4096)  # it returned: an error line or EOF, the daemon refused the connection
+            closed = True
         except BlockingIOError:
             closed = False
         except OSError:
