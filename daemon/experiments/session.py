@@ -285,16 +285,14 @@ class Session:
                 if fresh_sample_first:
                     self.step()
                 self._refuse_unsafe(self.backend.read())
-                self.command(CommandKind.ENABLE)
-                self._held_since_s = loop.t_s  # the first controlled tick: holding since then
             else:
                 loop.startup_timeout_s = REALTIME_STARTUP_S
                 self._start_thread()
                 self._wait(lambda: all(s.state != _INIT for s in loop.slots), "start-up",
                            REALTIME_STARTUP_S + 5.0)
                 self._refuse_unsafe(None)
-                self.command(CommandKind.ENABLE)
-                self._held_since_s = loop.t_s
+            self.command(CommandKind.ENABLE)
+            self._held_since_s = loop.t_s  # the first controlled tick: holding since then
             self._refuse_unsafe(None)
         finally:
             self._starting = False
