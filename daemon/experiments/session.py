@@ -125,9 +125,9 @@ class Progress:
 class Session:
     """One open backend, the daemon's control loop on it, the experiment axis picked out."""
 
-    def __init__(self, cfg: DaemonConfig, backend: HalBackend, axis_name: str, hal_name: str,
+    def __init__(self, cfg: DaemonConfig, backend: HalBackend, axis_name: str,
                  kind: ControllerKind | None = None) -> None:
-        self.cfg, self.backend, self.axis_name, self.hal_name = cfg, backend, axis_name, hal_name
+        self.cfg, self.backend, self.axis_name = cfg, backend, axis_name
         self.index = list(backend.axes).index(axis_name)
         self.simulated = bool(backend.lockstep)
         dt = cfg.sample_period_s
@@ -143,8 +143,8 @@ class Session:
         self.planner = Planner(self.loop)
         # Ground truth pairs with each tick's sample in lockstep; in real time the experiment reads the
         # telemetry ring, which carries none (so nothing is subscribed for the tick to decode).
-        self.truth_samples = tuple(backend.truth()) if self.simulated else ()
-        ts = self.truth_samples[self.index] if self.truth_samples else None
+        truth = tuple(backend.truth()) if self.simulated else ()
+        ts = truth[self.index] if truth else None
         self.truth = None if ts is None else (
             lambda: (ts.position_m, ts.velocity_m_per_s, ts.acceleration_m_per_s2, ts.friction_N, ts.spool))
         self._thread: threading.Thread | None = None
@@ -177,9 +177,6 @@ class Session:
     def next_t(self) -> float:
         """Lockstep: the time of the next tick (the plant's time of the sample it will read)."""
         return self.backend.read()[0].t_s
-
-    def now_s(self) -> float:
-        return self.loop.t_s
 
     # -- ticking -----------------------------------------------------------------------------------
     def step(self) -> None:
@@ -288,16 +285,14 @@ class Session:
                 if fresh_sample_first:
                     self.step()
                 self._refuse_unsafe(self.backend.read())
-                self.command(CommandKind.ENABLE)
-                self._held_since_s = loop.t_s  # the first controlled tick: holding since then
             else:
                 loop.startup_timeout_s = REALTIME_STARTUP_S
                 self._start_thread()
                 self._wait(lambda: all(s.state != _INIT for s in loop.slots), "start-up",
                            REALTIME_STARTUP_S + 5.0)
                 self._refuse_unsafe(None)
-                self.command(CommandKind.ENABLE)
-                self._held_since_s = loop.t_s
+            self.command(CommandKind.ENABLE)
+            self._held_since_s = loop.t_s  # the first controlled tick: holding since then
             self._refuse_unsafe(None)
         finally:
             self._starting = False
@@ -398,7 +393,9 @@ def experiment_options(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str
     plant: dict[str, Any] = ({k: v for k, v in cfg.hal.options.items() if k in PLANT_OPTIONS}
                              if base_cls is not None and base_cls.takes_plant_options else {})
     if plant_set:
-        plant["plant_set"] = list(plant.get("plant_set", [])) + list(plant_set)
+        configured_set = plant.get("plant_set") or []  # one string or a list of them
+        plant["plant_set"] = ([configured_set] if isinstance(configured_set, str) else list(configured_set)) + list(
+            plant_set)
     plant["seed"] = seed
     if start_m is not None and not (keep_configured_start and "initial_position_m" in plant):
         plant["initial_position_m"] = start_m
@@ -456,7 +453,7 @@ def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plan
             raise ExperimentRefused(f"--realtime: the {hal_name!r} backend runs in lockstep")
         if lockstep_only and not backend.lockstep:
             raise ExperimentRefused(f"the {hal_name!r} backend runs in real time, and {lockstep_only}")
-        session = Session(cfg, backend, axis_name, hal_name, kind)
+        session = Session(cfg, backend, axis_name, kind)
         try:
             yield session
         finally:
@@ -474,8 +471,5 @@ def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plan
                                 "(client stalled in wall time): the recording is not the commanded one")
 
 
-#: The name the tests and older callers know.
-lockstep_session = experiment_session
-
 __all__ = ["ConstantCurrent", "ExperimentAborted", "ExperimentRefused", "Progress", "Session", "SineCurrent",
-           "experiment_options", "experiment_session", "lockstep_session", "require_inside"]
+           "experiment_options", "experiment_session", "require_inside"]
