@@ -34,6 +34,7 @@ from typing import Any, ClassVar
 
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalOpenError, HalOptionsError, HalStateError
+from hal.options import PREFIX
 from hal.sample import SensorSample, ValveCommand
 from hal.truth import TruthSample
 
@@ -97,7 +98,7 @@ class HalBackend(ABC):
         except HalOptionsError as err:
             return list(err.errors)
         except HalConfigError as err:
-            return [("hal.options", str(err))]
+            return [(PREFIX, str(err))]
         return []
 
     # -- lifecycle -------------------------------------------------------------------------------

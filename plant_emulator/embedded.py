@@ -24,13 +24,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 import hal
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalOptionsError
-from hal.options import option_errors
+from hal.options import PREFIX, option_errors
 from hal.sample import SensorSample, ValveCommand
 from hal.truth import TruthSample
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantConfigError, PlantParams, load_plant_params
-
-_PREFIX = "hal.options"
 
 
 class EmbeddedOptions(BaseModel):
@@ -67,20 +65,20 @@ def parse_embedded_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
     try:
         params = load_plant_params(o.plant_config, ())
     except PlantConfigError as err:
-        raise bad([(f"{_PREFIX}.plant_config", one_line(err))]) from None
+        raise bad([(f"{PREFIX}.plant_config", one_line(err))]) from None
     if plant_set:
         try:
             params = load_plant_params(o.plant_config, plant_set)
         except PlantConfigError as err:
-            raise bad([(f"{_PREFIX}.plant_set", one_line(err))]) from None
+            raise bad([(f"{PREFIX}.plant_set", one_line(err))]) from None
     ip = o.initial_position_m
     if isinstance(ip, dict):
         unknown = sorted(set(ip) - set(axes))
         if unknown:
-            raise bad([(f"{_PREFIX}.initial_position_m", f"unknown axis(es) {unknown}; configured: {list(axes)}")])
+            raise bad([(f"{PREFIX}.initial_position_m", f"unknown axis(es) {unknown}; configured: {list(axes)}")])
     positions = tuple(ip.get(ax) if isinstance(ip, dict) else ip for ax in axes)
     stroke = params.cylinder.stroke_m
-    errors = [(f"{_PREFIX}.initial_position_m" + (f".{ax}" if isinstance(ip, dict) else ""),
+    errors = [(f"{PREFIX}.initial_position_m" + (f".{ax}" if isinstance(ip, dict) else ""),
                f"initial_position_m {x} outside the stroke [0, {stroke}] of the plant")
               for ax, x in zip(axes, positions, strict=True) if x is not None and not 0.0 <= x <= stroke]
     if errors:

@@ -23,9 +23,7 @@ from hal.canopen import protocol as P
 from hal.canopen.busload import BusLoad, FrameLoad, bus_load
 from hal.canopen.cia408 import ValveState
 from hal.errors import HalOptionsError
-from hal.options import option_errors
-
-PREFIX = "hal.options"
+from hal.options import PREFIX, option_errors
 
 #: CiA 303-2 physical unit codes (prefix << 24 | unit << 16) and their size in Pa.
 PRESSURE_UNITS: dict[str, tuple[int, float]] = {
