@@ -212,6 +212,7 @@ def test_each_fault_kind_is_visible_in_the_frames():
             b.control("fault", kind="valve_stuck", axis="x")
             f = _steps(b, 20, ix=-0.01)
             assert truth[0].current_A == pytest.approx(0.008) and all(r[6] & wire.ST_VALVE_STUCK for r in f)
+            assert tuple(b.plant_faults()) == ("valve spool stuck", "")
             b.control("clear")
             _steps(b, 1, ix=-0.01)
             assert truth[0].current_A == pytest.approx(-0.01)
@@ -221,8 +222,13 @@ def test_each_fault_kind_is_visible_in_the_frames():
             f = _steps(b, 200, ix=0.01)  # valve open: the chambers follow the lost supply
             assert all(r[6] & wire.ST_SUPPLY_LOST and r[7] & wire.ST_SUPPLY_LOST for r in f)
             assert truth[0].p_head_Pa + truth[0].p_rod_Pa < 0.25 * p_before
+            assert tuple(b.plant_faults()) == ("supply pressure lost",) * 2
+            b.control("fault", kind="valve_stuck", axis="y")
+            _steps(b, 1, ix=0.01)
+            assert tuple(b.plant_faults()) == ("supply pressure lost", "valve spool stuck; supply pressure lost")
             b.control("clear")
             assert not _steps(b, 1)[0][6] & (wire.ST_SUPPLY_LOST | wire.ST_FAULT_INJECTED)
+            assert tuple(b.plant_faults()) == ("", "")
 
             # 4 ms each way: a round trip of >= 8 ms, below the 20 ms watchdog (more would trip it).
             b.control("fault", kind="delay", ms=4)

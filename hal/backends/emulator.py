@@ -110,7 +110,10 @@ def parse_emulator_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
     return ResolvedEmulatorOptions(o, tuple(cals))
 
 
-_STUCK, _SUPPLY, _STUCK_SUPPLY = "valve spool stuck", "supply pressure lost", "valve spool stuck; supply pressure lost"
+# ``plant_faults()`` text by the frame's stuck/supply bits: a table of fixed strings, looked up per tick.
+_PLANT_BITS = wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST
+_PLANT_TEXT = {0: "", wire.ST_VALVE_STUCK: "valve spool stuck", wire.ST_SUPPLY_LOST: "supply pressure lost",
+               _PLANT_BITS: "valve spool stuck; supply pressure lost"}
 
 
 class EmulatorBackend(hal.HalBackend):
@@ -306,9 +309,7 @@ class EmulatorBackend(hal.HalBackend):
             s.p_rod_valid = bool(st & wire.ST_P_ROD_VALID)
             s.valve_failsafe = bool(st & wire.ST_VALVE_FAILSAFE)
             status[k] = st
-            bad = st & (wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST)
-            self._faults[k] = ("" if not bad else _STUCK_SUPPLY if bad == wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST
-                               else _STUCK if bad == wire.ST_VALVE_STUCK else _SUPPLY)
+            self._faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
 
     def _decode_truth(self, buf: bytearray, n: int) -> None:
         truth = self._truth
