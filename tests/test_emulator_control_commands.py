@@ -52,7 +52,8 @@ def test_a_face_keeps_its_own_devices_and_extra_commands(face):
     name, host, port = face
     if name == "can":
         node_id = request(host, port, "info")["nodes"]["x"]["position"]
-        assert request(host, port, "node", node_id=node_id)
+        node = request(host, port, "node", node_id=node_id)
+        assert (node["node_id"], node["axis"], node["role"]) == (node_id, "x", "position"), node
         r = request(host, port, "fault", kind="pdo_stop", axis="x", device="position")
         assert r["faults"]["can"]["pdo_stopped"], r  # the device argument reached the face
         r = request(host, port, "clear", axis="x", device="position")
