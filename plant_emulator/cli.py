@@ -142,11 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     head = argv[0] if argv else None
-    if head in ("-h", "--help", "--version") or not argv:
-        if not argv:  # no arguments: serve with the defaults, as before
-            from plant_emulator.udp_face.server import main as server_main
-
-            return server_main(argv)
+    if head in ("-h", "--help", "--version"):
         build_parser().parse_args(argv)  # prints and exits
         return EXIT_OK
     if head == "completion":
@@ -164,7 +160,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if "--print-params" in argv or any(x == "--bench" or x.startswith("--bench=") for x in argv):
         a = build_legacy_parser().parse_args(argv)
         return _params_and_bench(a.config, a.plant_set, a.print_params, a.bench)
-    from plant_emulator.udp_face.server import main as server_main  # serve, can, fault, clear, status
+    # serve (also with no arguments at all: the defaults, as before), can, fault, clear, status
+    from plant_emulator.udp_face.server import main as server_main
 
     return server_main(argv)
 
