@@ -242,7 +242,7 @@ def can_emulator_process(axes: Sequence[str], *, seed: int | None = None, plant_
 
 # -- the hydrotrack.hal.spawn entry points (hal.open_backend) -------------------------------------------
 
-def _plant_kwargs(axes: Sequence[str], plant: Mapping[str, Any]) -> dict[str, Any]:
+def _plant_kwargs(plant: Mapping[str, Any]) -> dict[str, Any]:
     unknown = set(plant) - PLANT_OPTIONS
     if unknown:
         raise ValueError(f"spawn: unknown plant option(s) {sorted(unknown)}; known: {sorted(PLANT_OPTIONS)}")
@@ -262,7 +262,7 @@ def spawn_udp(axes: Sequence[str], plant: Mapping[str, Any], options: Mapping[st
     watchdog_ms = float(options.get("watchdog_ms", 10_000.0 if lockstep else 500.0))
     stack = contextlib.ExitStack()
     proc = stack.enter_context(emulator_process(axes, lockstep=lockstep, watchdog_ms=watchdog_ms,
-                                                **_plant_kwargs(axes, plant)))
+                                                **_plant_kwargs(plant)))
     reach: dict[str, Any] = {"host": proc.host, "port": proc.port, "lockstep": lockstep}
     if lockstep:
         reach["timeout_ms"] = 2000.0  # lockstep reply time-out: generous on a loaded machine
@@ -274,5 +274,5 @@ def spawn_can(axes: Sequence[str], plant: Mapping[str, Any], options: Mapping[st
     """Start the CAN face for one ``can`` backend: (options that reach it, its truth port included; stop)."""
     lockstep = bool(options.get("lockstep", True))
     stack = contextlib.ExitStack()
-    emu = stack.enter_context(can_emulator_process(axes, lockstep=lockstep, **_plant_kwargs(axes, plant)))
+    emu = stack.enter_context(can_emulator_process(axes, lockstep=lockstep, **_plant_kwargs(plant)))
     return emu.backend_options(truth_port=emu.control_port), stack.close
