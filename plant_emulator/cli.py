@@ -17,9 +17,8 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-from plant_emulator.cli_args import EXIT_OK, EXIT_USAGE, PLANT_CONFIG_HELP, PLANT_SET_HELP
+from plant_emulator.cli_args import EXIT_OK, EXIT_USAGE, add_plant_config_args
 from plant_emulator.params import load_plant_params_or_report
 
 SUBCOMMANDS = {
@@ -54,11 +53,6 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def _add_plant(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--config", type=Path, default=None, metavar="FILE", help=PLANT_CONFIG_HELP)
-    ap.add_argument("--plant-set", action="extend", nargs="+", default=[], metavar="KEY=VALUE", help=PLANT_SET_HELP)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser: the sub-commands for --help and completion; each parses its own options."""
     ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="hydrotrack plant emulator: the "
@@ -77,7 +71,7 @@ def build_params_parser(prog: str = "hydrotrack-emulator params") -> argparse.Ar
     ap = argparse.ArgumentParser(prog=prog, description=SUBCOMMANDS["params"],
                                  epilog="example:\n  hydrotrack-emulator params --plant-set friction.coulomb_N=180",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    _add_plant(ap)
+    add_plant_config_args(ap)
     return ap
 
 
@@ -86,14 +80,14 @@ def build_bench_parser(prog: str = "hydrotrack-emulator bench") -> argparse.Argu
                                  epilog="example:\n  hydrotrack-emulator bench 10",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("seconds", type=float, metavar="SECONDS", help="simulated time to step one axis, s")
-    _add_plant(ap)
+    add_plant_config_args(ap)
     return ap
 
 
 def build_legacy_parser() -> argparse.ArgumentParser:
     """``--print-params`` / ``--bench SECONDS``: the spellings before the sub-commands."""
     ap = argparse.ArgumentParser(prog="hydrotrack-emulator", description="(old spelling of params and bench)")
-    _add_plant(ap)
+    add_plant_config_args(ap)
     ap.add_argument("--print-params", action="store_true", help="print the validated parameters as JSON")
     ap.add_argument("--bench", type=float, default=None, metavar="SECONDS",
                     help="step one axis for SECONDS of simulated time and print the real-time factor")

@@ -25,10 +25,15 @@ PLANT_CONFIG_HELP = "plant TOML (default: $HYDROTRACK_CONFIG_DIR/plant.toml, els
 PLANT_SET_HELP = "override a plant parameter by dotted path, SI units (friction.coulomb_N=180); repeatable"
 
 
-def add_plant_args(ap: argparse.ArgumentParser, lockstep_help: str) -> None:
-    """The plant (config, overrides, seed), its axes and the lockstep switch."""
+def add_plant_config_args(ap: argparse.ArgumentParser) -> None:
+    """Which plant: its TOML and the overrides (``params``, ``bench`` and both faces)."""
     ap.add_argument("--config", type=Path, default=None, metavar="FILE", help=PLANT_CONFIG_HELP)
     ap.add_argument("--plant-set", action="extend", nargs="+", default=[], metavar="KEY=VALUE", help=PLANT_SET_HELP)
+
+
+def add_plant_args(ap: argparse.ArgumentParser, lockstep_help: str) -> None:
+    """The plant (config, overrides, seed), its axes and the lockstep switch."""
+    add_plant_config_args(ap)
     ap.add_argument("--lockstep", action="store_true", help=lockstep_help)
     ap.add_argument("--axes", type=axes_arg, default=["x", "y"], help="comma-separated axis names (default x,y)")
     ap.add_argument("--seed", type=int, default=None, help="axis i uses seed + i (default: the plant's)")
