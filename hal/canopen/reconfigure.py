@@ -22,7 +22,7 @@ import struct
 from collections.abc import Mapping, Sequence
 
 from hal.canopen import protocol as P
-from hal.canopen.sdo import ABORT_READ_ONLY, SdoAbortedError
+from hal.canopen.sdo import ABORT_READ_ONLY, SdoAbortedError, abort_text
 from hal.canopen.startup import _MISSING, READ, SET, WRITE, SdoStep
 
 _ABORT = struct.Struct("<BHBI")
@@ -96,8 +96,7 @@ class Reconfigure:
             if s.optional and code in _MISSING:
                 self._next()
                 return
-            self._fail(f"{s.what}: SDO abort 0x{code:08X} "
-                       f"({SdoAbortedError.CODES.get(code, 'unknown abort code')})")
+            self._fail(f"{s.what}: {abort_text(SdoAbortedError(code))}")
             return
         if s.op in (WRITE, SET) and not self.upload_instead:
             if cs != _DOWNLOAD_RESPONSE:
