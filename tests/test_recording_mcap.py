@@ -191,3 +191,15 @@ def test_without_the_mcap_package_record_says_so_before_recording(monkeypatch, t
     err = capsys.readouterr().err
     assert "needs the 'mcap' package" in err and "pip install 'hydrotrack[viz]'" in err and "Traceback" not in err
     assert main(["recording-info", str(tmp_path / "r.mcap")]) == 2
+
+
+def test_faults_are_filed_for_the_first_status_and_on_change_only():
+    """``/faults`` (run --record, record, the Foxglove view) is one message per change of the list."""
+    from daemon.recording.channels import FaultsOnChange
+
+    on_change = FaultsOnChange()
+    stale = [{"axis": "x", "code": "sensor_stale", "message": "no sample", "t_s": 1.0}]
+    seen = [on_change.message(t, f) for t, f in ((0.0, []), (0.1, []), (0.2, stale), (0.3, list(stale)), (0.4, []))]
+    assert [m is not None for m in seen] == [True, False, True, False, True]
+    assert seen[0] == {"t_s": 0.0, "faults": []}
+    assert seen[2] == {"t_s": 0.2, "faults": stale}

@@ -173,8 +173,8 @@ class AxisMessages:
     """Rows of one axis -> ``AxisSample`` JSON bytes, fast: one %-format per row (json.dumps per
     row costs ~4x as much at 1 kHz x axes), with json.dumps only for a row holding a NaN/inf."""
 
-    def __init__(self, extra: Sequence[str] = ()) -> None:
-        self.fields = (*AXIS_FIELDS[:-1], *extra)
+    def __init__(self) -> None:
+        self.fields = AXIS_FIELDS[:-1]  # the ring's fields but state, which goes last with its name
         body = ",".join(f'"{f}":%.9g' for f in self.fields)
         self._fmt = '{"tick":%d,"row":%d,"t_s":%.9f,' + body + ',"error_m":%.9g,"state":%d,"state_name":"%s"}'
 
@@ -207,3 +207,19 @@ class AxisMessages:
 def faults_message(t_s: float, faults: list[dict]) -> dict:
     return {"t_s": t_s, "faults": [{"axis": f.get("axis"), "code": f.get("code"), "message": f.get("message"),
                                      "t_s": f.get("t_s")} for f in faults]}
+
+
+class FaultsOnChange:
+    """``/faults`` from a stream of statuses: a message for the first status and whenever the list
+    changes, not one per status (the list an operator acts on, not 10 Hz of the same)."""
+
+    def __init__(self) -> None:
+        self._key: str | None = None
+
+    def message(self, t_s: float, faults: list[dict]) -> dict | None:
+        """The ``/faults`` message when ``faults`` differs from the last list seen, else None."""
+        key = json.dumps(faults, sort_keys=True, default=str)
+        if key == self._key:
+            return None
+        self._key = key
+        return faults_message(t_s, faults)

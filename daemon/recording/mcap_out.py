@@ -47,8 +47,7 @@ def require_mcap(what: str) -> str | None:
 class McapSink:
     """An MCAP file with the hydrotrack channels registered (axes, events, status, faults)."""
 
-    def __init__(self, path: Path | str, axes: Sequence[str], *, extra_fields: Sequence[str] = (),
-                 profile: str = "hydrotrack") -> None:
+    def __init__(self, path: Path | str, axes: Sequence[str], *, profile: str = "hydrotrack") -> None:
         Writer, CompressionType = _mcap()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -56,7 +55,7 @@ class McapSink:
         self.w = Writer(self._f, compression=CompressionType.LZ4)
         self.w.start(profile=profile, library="hydrotrack")
         self.axes = tuple(axes)
-        self.messages = C.AxisMessages(extra_fields)
+        self.messages = C.AxisMessages()
         sid = self.w.register_schema(name=C.AXIS_SAMPLE_SCHEMA["title"], encoding="jsonschema",
                                      data=json.dumps(C.AXIS_SAMPLE_SCHEMA).encode())
         self.axis_channel = {a: self.w.register_channel(topic=C.axis_topic(a), message_encoding="json", schema_id=sid)
@@ -128,7 +127,7 @@ class McapRecorder:
         self.ring = ring
         self.status = status  # the daemon's status(): /status every STATUS_PERIOD_S, /faults on change
         self._status_due = 0.0
-        self._faults_key: str | None = None
+        self._faults = C.FaultsOnChange()
         self.path = Path(path)
         self.lossless = lossless
         self.log = log
@@ -196,10 +195,9 @@ class McapRecorder:
                     return  # the loop has not started: no time to file it under yet
                 self.sink.anchor = self.ring.anchor
             self.sink.write_json(C.STATUS_TOPIC, t, st)
-            key = json.dumps(st.get("faults") or [], sort_keys=True, default=str)
-            if key != self._faults_key:
-                self._faults_key = key
-                self.sink.write_json(C.FAULTS_TOPIC, t, C.faults_message(t, st.get("faults") or []))
+            faults = self._faults.message(t, st.get("faults") or [])
+            if faults is not None:
+                self.sink.write_json(C.FAULTS_TOPIC, t, faults)
 
     def on_event(self, ev) -> None:
         """An ``api.Event`` listener: events into the same file (called on the supervisor's thread)."""
@@ -254,15 +252,13 @@ def write_batches_mcap(path: Path, axes: Sequence[str], batches: dict[str, list]
             sink.write_axis_rows(a, ticks[first:], t_s[first:], vals, b.first_row + first)
             all_ticks.update(ticks[keep].tolist())
             last = int(ticks[keep][-1])
-    faults_seen = None
+    on_change = C.FaultsOnChange()
     for st in statuses:
         t = float(st.get("t_s") or 0.0)
         sink.write_json(C.STATUS_TOPIC, t, st)
-        faults = st.get("faults") or []
-        key = json.dumps(faults, sort_keys=True)
-        if key != faults_seen:  # /faults on change: what the operator needs to see, not 10 Hz of the same
-            faults_seen = key
-            sink.write_json(C.FAULTS_TOPIC, t, C.faults_message(t, faults))
+        faults = on_change.message(t, st.get("faults") or [])
+        if faults is not None:
+            sink.write_json(C.FAULTS_TOPIC, t, faults)
     for ev in sorted(events, key=lambda e: e.get("t_s") or 0.0):
         sink.write_json(C.EVENTS_TOPIC, float(ev.get("t_s") or 0.0), ev)
     sink.close({"source": "hydrotrack record", "ticks": len(all_ticks)})

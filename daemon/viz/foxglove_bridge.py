@@ -47,7 +47,7 @@ class FoxgloveBridge:
         self.port = self.server.port
         self.host = host
         self.rows = dict.fromkeys(self.axes, 0)
-        self._faults_key: str | None = None
+        self._faults = C.FaultsOnChange()
         self._utc0 = 0
 
     @property
@@ -82,12 +82,9 @@ class FoxgloveBridge:
 
         t_ns = self._t_ns(st)
         self.topic_channels[C.STATUS_TOPIC].log(dumps(st), log_time=t_ns)
-        faults = st.get("faults") or []
-        key = json.dumps(faults, sort_keys=True)
-        if key != self._faults_key:  # on change (and the first status): the list an operator acts on
-            self._faults_key = key
-            self.topic_channels[C.FAULTS_TOPIC].log(dumps(C.faults_message(float(st.get("t_s") or 0.0), faults)),
-                                                    log_time=t_ns)
+        faults = self._faults.message(float(st.get("t_s") or 0.0), st.get("faults") or [])
+        if faults is not None:
+            self.topic_channels[C.FAULTS_TOPIC].log(dumps(faults), log_time=t_ns)
 
     def close(self) -> None:
         self.server.stop()
