@@ -17,7 +17,6 @@ class GcWatch:
         self._t0 = 0
         self.count = [0, 0, 0]
         self.max_ns = [0, 0, 0]
-        self.total_ns = [0, 0, 0]
         self._installed = False
 
     def _callback(self, phase: str, info: dict) -> None:
@@ -27,7 +26,6 @@ class GcWatch:
         g = info.get("generation", 0)
         d = time.monotonic_ns() - self._t0
         self.count[g] += 1
-        self.total_ns[g] += d
         if d > self.max_ns[g]:
             self.max_ns[g] = d
 
