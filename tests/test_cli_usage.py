@@ -47,6 +47,7 @@ BAD = [
     (HT, ["controller", "pid"]),
     (HT, ["ctl", "move", "x0.1"]),
     (HT, ["ctl", "frobnicate"]),
+    (HT, ["ctl", "--config", ".", "status"]),  # a directory for a config (the cwd: tmp_path)
     (HT, ["latency-test", "--seconds", "x"]),
     (HT, ["completion", "fish"]),
     (HT, ["install-service", "--executable", "relative/hydrotrack", "--prefix", "/nonexistent-never-written"]),

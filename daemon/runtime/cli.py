@@ -66,9 +66,13 @@ def cmd_ctl(args: argparse.Namespace) -> int:
             req["move_time_s"] = args.move_time_s
     try:
         path = _socket_of(args)
-        reply = request(path, req, args.timeout_s)
     except ConfigError as exc:
         return print_config_error(exc)
+    except OSError as err:  # a config path load_config cannot open (a directory): not "no daemon"
+        print(f"hydrotrack ctl: cannot read the config {args.config}: {err}", file=sys.stderr)
+        return USAGE
+    try:
+        reply = request(path, req, args.timeout_s)
     except (OSError, ValueError) as err:  # ValueError: a reply cut short (the daemon stopping)
         print(f"hydrotrack ctl: no daemon at {path}: {err}", file=sys.stderr)
         return UNREACHABLE
