@@ -12,6 +12,7 @@ from daemon.app import check_config
 from daemon.config import ConfigError, DaemonConfig, load_config
 from daemon.exit_codes import EPILOG, FAILED, OK, USAGE
 from daemon.extras import MissingExtra
+from daemon.runtime.cli import print_config_error
 
 CONFIG_HELP = ("daemon config TOML (default: $HYDROTRACK_CONFIG, else /etc/hydrotrack/hydrotrack.toml if it "
                "exists, else the packaged default)")
@@ -60,10 +61,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     try:
         cfg = check_config(load_config(args.file, args.set), str(args.file))
     except ConfigError as exc:
-        print(f"{exc.source}: INVALID", file=sys.stderr)
-        for path, reason in exc.errors:
-            print(f"  {path}: {reason}", file=sys.stderr)
-        return USAGE
+        return print_config_error(exc)
     print(f"{args.file}: OK ({len(cfg.axes)} axes: {', '.join(cfg.axes)}; HAL {cfg.hal.backend})")
     return OK
 
@@ -109,7 +107,7 @@ def cmd_tune_search(args: argparse.Namespace) -> int:
     bar = TaskProgress(f"{kind.value.upper()} gain search", None, "candidates")
 
     def progress(c) -> None:
-        bar.advance(1, f"best so far of this batch: rms {c.rms_position_m * 1e3:.4f} mm")
+        bar.advance(1, f"last: rms {c.rms_position_m * 1e3:.4f} mm")
         if not args.json and not c.certified:
             why = (f"pole |z| = {c.worst_radius:.4f} > 0.99" if c.lapless_ripple_m != c.lapless_ripple_m
                    else f"limit cycle {c.lapless_ripple_m * 1e3:.3f} mm p-p with lap = play = 0")
