@@ -72,7 +72,7 @@ class McapSink:
 
     def log_time_ns(self, t_s: float) -> int:
         a = self.anchor
-        return round(t_s * 1e9) + (a.utc_ns if a is not None else 0)
+        return a.utc_ns_at(t_s) if a is not None else round(t_s * 1e9)
 
     def add_message(self, channel: int, t_ns: int, data: bytes) -> None:
         """One message on ``channel`` (an id from ``axis_channel`` or ``topic_channel``), its own sequence."""
