@@ -645,6 +645,8 @@ def load_config(path: Path | str | None = None, overrides: list[str] | tuple[str
             data = tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(str(p), [("(file)", "no such file")]) from None
+    except OSError as err:  # a directory, no permission, ...: said as a config error, not a traceback
+        raise ConfigError(str(p), [("(file)", err.strerror or str(err))]) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(p), [("(syntax)", str(exc))]) from None
     if overrides:

@@ -101,6 +101,13 @@ def test_unknown_backend_lists_every_backend(capsys):
     assert rc == 2 and "available: can, embedded, emulator" in lines[0]
 
 
+def test_a_config_path_that_is_not_a_readable_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path)  # a directory
+    assert info.value.errors == [("(file)", "Is a directory")]
+    assert main(["check-config", str(tmp_path)]) == 2
+
+
 def test_run_refuses_what_check_config_refuses(capsys):
     assert main(["run", "--set", "hal.backend=emulator", "--set", "hal.options.port=abc", "--duration-s", "0.1"]) == 2
     err = capsys.readouterr().err
