@@ -106,9 +106,12 @@ class Design(_Strict):
                                          description="observers this many times faster than the loop")
     friction_exponent: float = Field(1.5, gt=1, lt=2, description="mu of eq. 8 (paper: 1.5)")
     threshold_velocity_m_per_s: float = Field(0.02, gt=0, le=5.0, description="D_v of eq. 15 (paper: 0.02 m/s)")
-    design_move_m: float = Field(0.05, gt=0, le=5.0,
+    # Floors: a design move shorter than 1 mm (40 sensor counts) or 10 ms (10 samples) is no
+    # velocity profile at all; 1e-300 s validated once and divided by zero in the quintic.
+    design_move_m: float = Field(0.05, ge=1e-3, le=5.0,
                                  description="typical move whose velocity profile sets k via eq. 14")
-    design_move_duration_s: float = Field(0.5, gt=0, le=60.0)
+    design_move_duration_s: float = Field(0.5, ge=0.01, le=60.0,
+                                          description="its duration (at least ten 1 ms samples)")
 
 
 # Gain ceilings, 100x the paper's Table II values (1e4 mA/m, 110 mA/(m/s), 1 mA/(m/s^2)): at 1e6
