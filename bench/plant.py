@@ -1,7 +1,7 @@
 """Benchmarks of the plant model and of in-process plant-plus-controller stepping (issue 2 figures).
 
 - ``integrator``: RMS position deviation of the fixed-step RK4 plant from scipy's Radau over a 2 s
-  closed-loop run (the same twin-plant method as tests/test_plant_reference.py).
+  closed-loop run (the same twin-plant method as tests/plant_emulator/test_plant_reference.py).
 - ``realtime_factor``: simulated seconds per wall second of the embedded backend stepping both
   axes with the acceleration-feedback controller in the loop (what experiments and the gain
   searches cost), and of one bare plant axis.

@@ -68,7 +68,7 @@ MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
 MISMATCH_END_STOP_RETRACTED = 3.0
 
 #: Stated bounds of ``position_motion_mismatch`` (derivation: daemon/runtime/safety.py, "Motion
-#: plausibility"; measured by tests/test_supervision_motion.py). Detection: from the valve current
+#: plausibility"; measured by tests/daemon/runtime/test_supervision_motion.py). Detection: from the valve current
 #: exceeding the motion threshold (or the sensor freezing while it does) to the valve safe: 12 ms
 #: nominal (frozen_time_s + two samples), 50 ms with slack for a loaded machine. True-rod travel until
 #: the valve is safe: 9.2 mm at the rod's fastest (0.5 m/s, rated current), stated as 10 mm.

@@ -23,7 +23,7 @@ on first touch. For the tick that is a minor fault (a zeroed page, microseconds,
 target has no swap), and only when it outgrows the interpreter's existing pools, which a steady
 tick (floats from the free lists, rows into the preallocated ring) does not. Locked memory is
 measured by ``bench/control_socket.py`` (VmLck at rest and with 200 clients) and bounded by
-``tests/test_control_socket_hil.py``. Helper threads get small stacks
+``tests/daemon/runtime/test_control_socket.py``. Helper threads get small stacks
 (``set_helper_stack_size``) so the ones alive at ``mlockall`` time lock 1 MiB each, not 8 MB,
 and malloc keeps two arenas (``limit_malloc_arenas``), not one 64 MB reservation per thread.
 

@@ -5,7 +5,7 @@ a string. A device's ``fault`` is its first active condition, in this order: hea
 state left OPERATIONAL, EMCY active, TPDO stale, malformed frames. The backend copies the first
 device fault of an axis into that axis's ``SensorSample.device_fault``.
 
-Bounds (checked by ``tests/test_can_faults.py``):
+Bounds (checked by ``tests/hal/canopen/test_can_faults.py``):
 
 - heartbeat: no heartbeat for ``heartbeat_timeout_ms`` -> fault at the first ``read()`` after that;
 - EMCY with a non-zero code: fault at the first ``read()`` after it arrives (EMCY 0x0000 clears it);
