@@ -19,7 +19,7 @@ from bench import BenchOptions, benchmark
 def recording(opts: BenchOptions) -> dict:
     from daemon.recording import channels as C
     from daemon.recording.mcap_out import McapSink
-    from daemon.runtime.telemetry import columns
+    from daemon.runtime.telemetry import axis_column, columns
 
     axes = ("x", "y")
     n = 20_000
@@ -28,7 +28,7 @@ def recording(opts: BenchOptions) -> dict:
     rows[:, 0] = np.arange(n)
     rows[:, 1] = np.arange(n) * 1e-3
     for i in range(len(axes)):
-        rows[:, 2 + i * len(C.AXIS_FIELDS) + len(C.AXIS_FIELDS) - 1] = 2.0  # state
+        rows[:, axis_column(i, "state")] = 2.0
     out: dict = {"rows": n}
     with tempfile.TemporaryDirectory() as d:
         sink = McapSink(Path(d) / "b.mcap", axes)

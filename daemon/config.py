@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from daemon import config_locate
 from daemon.net.config import TargetPolicy, ZenohConfig
+from daemon.telemetry_pins import row_width
 
 
 def config_dir() -> Path:
@@ -455,7 +456,7 @@ class Experiments(_Strict):
 
 
 #: Largest telemetry ring: it is allocated at start-up and locked in RAM with the rest of the
-#: process (mlockall), so it counts against the unit's LimitMEMLOCK; 64 MiB is 10 minutes of two
+#: process (mlockall), so it counts against the unit's LimitMEMLOCK; 64 MiB is 4 minutes of two
 #: axes at 1 kHz, far more than any reader lags.
 _TELEMETRY_RING_MAX_BYTES = 64 << 20
 
@@ -517,7 +518,7 @@ class DaemonConfig(_Strict):
         dt = self.sample_period_s
         if self.loop.busy_wait_s >= dt:
             errors.append(("loop.busy_wait_s", f"must be shorter than sample_period_s ({dt:g} s)"))
-        row_bytes = 8 * (2 + 11 * len(self.axes))  # HEAD_FIELDS + AXIS_FIELDS per axis (daemon/runtime/telemetry.py)
+        row_bytes = 8 * row_width(len(self.axes))  # float64 values, from the tick's own pin table
         if self.loop.telemetry_rows * row_bytes > _TELEMETRY_RING_MAX_BYTES:
             errors.append(("loop.telemetry_rows",
                            f"{self.loop.telemetry_rows} rows of {row_bytes} bytes ({len(self.axes)} axes) need "

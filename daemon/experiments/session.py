@@ -416,15 +416,12 @@ def experiment_options(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str
 @contextlib.contextmanager
 def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plant_set: Sequence[str] = (),
                        seed: int = 1, start_m: float | None = None, keep_configured_start: bool = True,
-                       kind: ControllerKind | None = None, realtime: bool = False,
-                       lockstep_only: str = "") -> Iterator[Session]:
+                       kind: ControllerKind | None = None, realtime: bool = False) -> Iterator[Session]:
     """Open ``hal_name`` for an experiment on ``axis_name``; always close it (and with it any emulator
-    process started for the run). ``lockstep_only``: why this experiment needs lockstep (it reads
-    the controller between ticks); it is then refused on a backend in real time."""
+    process started for the run). Every experiment runs in lockstep or in real time, as the backend
+    runs: the session's ``simulated`` says which."""
     if axis_name not in cfg.axes:
         raise ExperimentRefused(f"axis {axis_name!r} is not configured (axes: {', '.join(cfg.axes)})")
-    if realtime and lockstep_only:
-        raise ExperimentRefused(f"--realtime: {lockstep_only}")
     opts = experiment_options(cfg, hal_name, plant_set, seed, start_m,
                               keep_configured_start=keep_configured_start, realtime=realtime)
     # An experiment drives the axes itself: on a bus or link a running daemon holds it would be a
@@ -451,8 +448,6 @@ def experiment_session(cfg: DaemonConfig, hal_name: str, axis_name: str, *, plan
     try:
         if realtime and backend.lockstep:
             raise ExperimentRefused(f"--realtime: the {hal_name!r} backend runs in lockstep")
-        if lockstep_only and not backend.lockstep:
-            raise ExperimentRefused(f"the {hal_name!r} backend runs in real time, and {lockstep_only}")
         session = Session(cfg, backend, axis_name, kind)
         try:
             yield session

@@ -16,7 +16,7 @@ header then ``row_count`` rows of ``field_count`` float32, row-major::
     24  8    u64   first_tick   loop deadline index k of the first row
     32  8    f64   t0_s         t_s of the first row (seconds since the loop started)
     40  2    u16   row_count    1..MAX_ROWS
-    42  2    u16   field_count  columns per row, FIELDS below (13 in version 1)
+    42  2    u16   field_count  columns per row, FIELDS below (18; 13 before the observer's pins were appended)
     44  4    u32   lost_rows    rows the publisher lost to ring overrun just before this batch (its
                                 first_row then jumps by as much): lost at the source, not on the wire
     48  8    i64   loop_start_utc_ns   UTC (ns since the epoch) of loop time 0, 0 if unknown
@@ -32,7 +32,7 @@ once at start): it costs 16 bytes a batch and lets any single batch be placed in
 use ``field_count`` from the header and ignore columns past the ones it knows (a later version may
 append some).
 
-Why float32: it halves the stream (2 axes x 1 kHz x 13 x 4 B = 104 kB/s instead of 208 kB/s) and
+Why float32: it halves the stream (2 axes x 1 kHz x 18 x 4 B = 144 kB/s instead of 288 kB/s) and
 loses nothing the machine can measure. Float32 has a 24-bit significand, a relative step of
 6e-8: 0.02 um at 0.3 m (the sensor's quantum is 25 um), 2 Pa at 20 MPa (the 12-bit ADC's step is
 kPa), 4 nA at 50 mA (the valve wire's step is 1 uA), 0.001 N at 10 kN. Time is where float32 would

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from daemon.runtime.telemetry import AXIS_FIELDS
+from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN
 
 try:
     from daemon.runtime.states import STATE_NAMES
@@ -54,14 +54,16 @@ AXIS_SAMPLE_FIELDS: dict[str, tuple[str, str]] = {
     "p_rod_Pa": ("Pa", "rod-side pressure"),
     "current_A": ("A", "commanded valve current"),
     "state": ("1", "AxisState value"),
+    "desired_accel_m_per_s2": ("m/s^2", "reference acceleration"),
+    "coulomb_param_N": ("N", "Coulomb friction parameter estimate (eq. 8)"),
+    "static_weight": ("1", "static-friction weight lambda (eq. 15)"),
+    "net_friction_N": ("N", "net friction estimate (eq. 16)"),
+    "observer_dt_s": ("s", "sample interval the observer integrated this tick (0: stale sample)"),
 }
 assert tuple(AXIS_SAMPLE_FIELDS) == AXIS_FIELDS, "the naming table must follow the telemetry ring"
 DERIVED_FIELDS = {"error_m": ("m", "following error, desired_position_m - position_m")}
 #: Fields only an experiment (simulated plant, ground truth) records; optional in the schema.
 EXPERIMENT_FIELDS: dict[str, tuple[str, str]] = {
-    "desired_accel_m_per_s2": ("m/s^2", "reference acceleration"),
-    "net_friction_N": ("N", "net friction estimate"),
-    "coulomb_param_N": ("N", "Coulomb friction parameter estimate"),
     "true_position_m": ("m", "plant ground truth (NaN on hardware)"),
     "true_velocity_m_per_s": ("m/s", "plant ground truth"),
     "true_accel_m_per_s2": ("m/s^2", "plant ground truth"),
@@ -174,7 +176,11 @@ class AxisMessages:
     row costs ~4x as much at 1 kHz x axes), with json.dumps only for a row holding a NaN/inf."""
 
     def __init__(self) -> None:
-        self.fields = AXIS_FIELDS[:-1]  # the ring's fields but state, which goes last with its name
+        # the ring's fields but state, which goes last with its name; each taken by its pin
+        self.fields = tuple(f for f in AXIS_FIELDS if f != "state")
+        assert self.fields[:2] == ("desired_position_m", "position_m")  # error_m = the first minus the second
+        self._value_ix = [AXIS_PIN[f] for f in self.fields]
+        self._state_ix = AXIS_PIN["state"]
         body = ",".join(f'"{f}":%.9g' for f in self.fields)
         self._fmt = '{"tick":%d,"row":%d,"t_s":%.9f,' + body + ',"error_m":%.9g,"state":%d,"state_name":"%s"}'
 
@@ -195,12 +201,13 @@ class AxisMessages:
         return json.dumps(d, separators=(",", ":")).encode()
 
     def encode_block(self, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray, first_row: int) -> list[bytes]:
-        """``values`` [n, len(AXIS_FIELDS)] in ring order (state last), rows ``first_row``.. -> one
+        """``values`` [n, len(AXIS_FIELDS)] in ring order (``AXIS_PIN``), rows ``first_row``.. -> one
         message per row."""
         out = []
-        vals = values.tolist()
-        for i, (k, t, row) in enumerate(zip(ticks.tolist(), t_s.tolist(), vals, strict=True)):
-            out.append(self.encode(int(k), first_row + i, t, row[:-1], row[-1]))
+        vals = values[:, self._value_ix].tolist()
+        states = values[:, self._state_ix].tolist()
+        for i, (k, t, row, st) in enumerate(zip(ticks.tolist(), t_s.tolist(), vals, states, strict=True)):
+            out.append(self.encode(int(k), first_row + i, t, row, st))
         return out
 
 

@@ -82,7 +82,7 @@ class McapSink:
 
     def write_axis_rows(self, axis: str, ticks: np.ndarray, t_s: np.ndarray, values: np.ndarray,
                         first_row: int) -> None:
-        """``values`` [n, len(AXIS_FIELDS)] in ring order (state last), ring rows ``first_row``.."""
+        """``values`` [n, len(AXIS_FIELDS)] in ring order (``AXIS_PIN``), ring rows ``first_row``.."""
         ch = self.axis_channel[axis]
         msgs = self.messages.encode_block(ticks, t_s, values, first_row)
         base = self.anchor.utc_ns if self.anchor is not None else 0

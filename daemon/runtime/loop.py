@@ -53,10 +53,13 @@ _N_HEAD = len(HEAD_FIELDS)
 # is counted by hand. ``_record`` writes exactly these fields; the table may not have others.
 _TICK, _TS = HEAD_PIN["tick"], HEAD_PIN["t_s"]
 _WRITTEN = ("desired_position_m", "position_m", "desired_velocity_m_per_s", "velocity_m_per_s",
-            "accel_m_per_s2", "friction_N", "force_N", "p_head_Pa", "p_rod_Pa", "current_A", "state")
+            "accel_m_per_s2", "friction_N", "force_N", "p_head_Pa", "p_rod_Pa", "current_A",
+            "desired_accel_m_per_s2", "coulomb_param_N", "static_weight", "net_friction_N", "observer_dt_s",
+            "state")
 if sorted(_WRITTEN) != sorted(AXIS_FIELDS):
     raise RuntimeError(f"ControlLoop._record writes {_WRITTEN}, the telemetry table has {AXIS_FIELDS}")
-_DES_X, _X, _DES_V, _V, _ACC, _FRIC, _FORCE, _P_HEAD, _P_ROD, _CUR, _STATE = (AXIS_PIN[f] for f in _WRITTEN)
+(_DES_X, _X, _DES_V, _V, _ACC, _FRIC, _FORCE, _P_HEAD, _P_ROD, _CUR, _DES_A, _COULOMB, _STATIC_W, _NET_FRIC,
+ _OBS_DT, _STATE) = (AXIS_PIN[f] for f in _WRITTEN)
 _EV_STATE, _EV_FAULT, _EV_APPLIED, _EV_LATE = (int(TickEvent.STATE), int(TickEvent.FAULT),
                                                int(TickEvent.APPLIED), int(TickEvent.LATE))
 _EV_AXIS_INPOS, _EV_INPOS, _EV_ABORTED = (int(TickEvent.AXIS_IN_POSITION), int(TickEvent.IN_POSITION),
@@ -566,6 +569,11 @@ class ControlLoop:
                 buf[o + _P_HEAD] = slot.p_head_Pa
                 buf[o + _P_ROD] = slot.p_rod_Pa
             buf[o + _CUR] = slot.command.current_A if slot.command.enable else 0.0
+            buf[o + _DES_A] = traj.accel_m_per_s2
+            buf[o + _COULOMB] = obs.coulomb_param_N
+            buf[o + _STATIC_W] = obs.static_weight
+            buf[o + _NET_FRIC] = obs.net_friction_N
+            buf[o + _OBS_DT] = obs.dt_used_s if obs.stale_ticks == 0 else 0.0
             buf[o + _STATE] = slot.state
             o += _N_AXIS_FIELDS
         ring.commit()

@@ -7,13 +7,9 @@ cursor and call ``read(cursor)``, which returns the rows written since as a nump
 tells them how many rows were overwritten before they got to them (``lost``). Under the GIL the
 writer's row is complete before ``written`` moves, so a reader never sees half a row.
 
-Row layout (``COLUMNS``): ``tick`` (the clock's deadline index k), ``t_s`` (tick time, seconds since
-the loop started), then per axis, in config order, the ``AXIS_FIELDS`` below, prefixed with the
-axis name (``x.position_m``). ``state`` is the ``AxisState`` value as a float.
-
-The two field tuples are the one pin table of the row (as LinuxCNC's HAL names every pin once):
-``HEAD_PIN`` and ``AXIS_PIN`` give each field's offset by name, and every writer and reader takes
-its offsets from them (``axis_column``), never from a hand-counted index.
+The row's layout is the pin table of ``daemon/telemetry_pins.py`` (``HEAD_FIELDS``, ``AXIS_FIELDS``,
+and the offsets by name ``HEAD_PIN``, ``AXIS_PIN``, ``axis_column``), re-exported here; every writer
+and reader takes its offsets from it, never from a hand-counted index.
 
 ``anchor`` (a ``daemon.timing.anchor.TimeAnchor``, None until the loop starts) is set once by the
 loop before its first row: every reader can turn ``t_s`` into UTC with it (``utc_ns_at``).
@@ -27,36 +23,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from daemon.telemetry_pins import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, axis_column, columns, row_width
+
 if TYPE_CHECKING:
     from daemon.timing.anchor import TimeAnchor
 
-AXIS_FIELDS = (
-    "desired_position_m",
-    "position_m",
-    "desired_velocity_m_per_s",
-    "velocity_m_per_s",          # observer estimate (eq. 13-15)
-    "accel_m_per_s2",            # observer estimate (eq. 16-18)
-    "friction_N",                # friction estimate (eq. 8)
-    "force_N",                   # applied force from the pressures, eq. 1
-    "p_head_Pa",
-    "p_rod_Pa",
-    "current_A",                 # commanded valve current
-    "state",                     # AxisState value
-)
-HEAD_FIELDS = ("tick", "t_s")
-
-#: The pin table: field name -> offset (in the row's head, or in an axis's block of the row).
-HEAD_PIN: dict[str, int] = {f: i for i, f in enumerate(HEAD_FIELDS)}
-AXIS_PIN: dict[str, int] = {f: i for i, f in enumerate(AXIS_FIELDS)}
-
-
-def axis_column(axis_index: int, field: str) -> int:
-    """Column of ``field`` of the axis at ``axis_index`` (config order) in a ring row."""
-    return len(HEAD_FIELDS) + axis_index * len(AXIS_FIELDS) + AXIS_PIN[field]
-
-
-def columns(axes: Sequence[str]) -> tuple[str, ...]:
-    return HEAD_FIELDS + tuple(f"{a}.{f}" for a in axes for f in AXIS_FIELDS)
+__all__ = ["AXIS_FIELDS", "AXIS_PIN", "HEAD_FIELDS", "HEAD_PIN", "TelemetryRing", "axis_column", "columns",
+           "row_width"]
 
 
 class TelemetryRing:

@@ -15,7 +15,7 @@ import zenoh
 from daemon.config import parse_config
 from daemon.net.session import client_config
 from daemon.runtime.api import Event, TargetRequest, TargetResult
-from daemon.runtime.telemetry import AXIS_FIELDS, TelemetryRing
+from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN, TelemetryRing
 
 NF = len(AXIS_FIELDS)
 
@@ -137,9 +137,9 @@ class RingWriter(threading.Thread):
         buf[off + 1] = k * self.period_s
         for i in range(len(ring.axes)):
             base = off + 2 + i * NF
-            for j in range(NF - 1):
+            for j in range(NF):
                 buf[base + j] = row_value(k, i, j)
-            buf[base + NF - 1] = 2.0  # state ENABLED
+            buf[base + AXIS_PIN["state"]] = 2.0  # state ENABLED
         ring.commit()
 
     def run(self) -> None:

@@ -44,7 +44,7 @@ def test_round_trip_keeps_time_exact_and_values_to_float32():
     assert np.max(np.abs(b.t_s - t_s)) < 1e-9
     got = b.rows[:, 2:].astype(float)
     assert np.max(np.abs(got - values) / np.abs(values)) < 1e-7  # float32's relative step
-    assert b.column("state")[0] == np.float32(values[0, -1])
+    assert b.column("state")[0] == np.float32(values[0, AXIS_FIELDS.index("state")])
 
 
 def test_anchor_rides_in_the_header_and_places_rows_in_utc():
@@ -74,7 +74,7 @@ def test_position_resolution_survives_float32():
     (lambda d: d[:4] + bytes([3]) + d[5:], "version 3 is not supported"),
     (lambda d: d[:5] + bytes([8]) + d[6:], "value size 8"),
     (lambda d: d[:-4], "header says"),
-    (lambda d: d[:42] + struct.pack("<H", 3) + d[44:], "fewer than the 13"),
+    (lambda d: d[:42] + struct.pack("<H", 3) + d[44:], f"fewer than the {len(C.FIELDS)}"),
 ])
 def test_bad_batches_are_refused_with_a_reason(mutate, words):
     data, *_ = _batch()
@@ -149,9 +149,11 @@ def test_stream_over_zenoh_is_complete_at_1khz():
         ticks = np.concatenate([b.ticks for b in batches[axis]])
         assert np.array_equal(ticks, np.arange(1, n + 1))
         vals = np.concatenate([b.rows[:, 2:] for b in batches[axis]]).astype(float)
-        expect = np.array([[row_value(k, ai, j) for j in range(NF - 1)] for k in ticks])
-        assert np.max(np.abs(vals[:, :NF - 1] - expect)) < 1e-6
-        assert set(vals[:, NF - 1]) == {2.0}
+        st = AXIS_FIELDS.index("state")
+        others = [j for j in range(NF) if j != st]
+        expect = np.array([[row_value(k, ai, j) for j in others] for k in ticks])
+        assert np.max(np.abs(vals[:, others] - expect)) < 1e-6
+        assert set(vals[:, st]) == {2.0}
         # batched every few ms: a handful of rows each, not one message per row
         assert 2.0 <= g.rows / g.batches <= 20.0
     # the decimated JSON stream: ~50 Hz over ~3 s, newest rows, state by name

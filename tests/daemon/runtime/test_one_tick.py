@@ -297,11 +297,11 @@ def test_compare_runs_in_real_time_against_the_emulator_process(cfg, started_emu
     assert 0.0 < run.metrics.rms_position_m < 0.5e-3
 
 
-def test_real_time_is_refused_where_the_backend_or_the_experiment_needs_lockstep(cfg):
+def test_real_time_is_refused_where_the_backend_needs_lockstep(cfg):
     with pytest.raises(ExperimentRefused, match="--realtime: the 'embedded' backend runs in lockstep"):
         C.run_one(cfg, ControllerKind.PD, "embedded", realtime=True)
-    with pytest.raises(ExperimentRefused, match="--realtime: the sinusoid experiments read the live observer"):
-        OF.run(cfg, cfg.experiments.observer, "emulator", quiet=True, realtime=True)
+    with pytest.raises(ExperimentRefused, match="--realtime: the 'embedded' backend runs in lockstep"):
+        OF.run(cfg, cfg.experiments.observer, "embedded", quiet=True, realtime=True)
 
 
 def test_quasistatic_runs_open_loop_in_real_time_from_the_telemetry_ring(cfg, started_emulators):
@@ -355,8 +355,8 @@ def test_the_cli_takes_realtime_and_says_why_it_cannot(capsys):
 
     assert main(["experiment", "compare", "--realtime", "--json"]) == FAILED
     assert "--realtime: the 'embedded' backend runs in lockstep" in capsys.readouterr().err
-    assert main(["experiment", "observer-offline", "--hal", "emulator", "--realtime", "--no-out", "--quiet"]) == FAILED
-    assert "refused: --realtime: the sinusoid experiments read the live observer" in capsys.readouterr().err
+    assert main(["experiment", "observer-offline", "--hal", "embedded", "--realtime", "--no-out", "--quiet"]) == FAILED
+    assert "refused: --realtime: the 'embedded' backend runs in lockstep" in capsys.readouterr().err
 
 
 def test_experiment_options_keep_a_configured_plant_set_string_whole():

@@ -31,6 +31,11 @@ SOURCE = {
     "p_head_Pa": lambda s: s.p_head_Pa,
     "p_rod_Pa": lambda s: s.p_rod_Pa,
     "current_A": lambda s: s.command.current_A if s.command.enable else 0.0,
+    "desired_accel_m_per_s2": lambda s: s.ctrl.trajectory.accel_m_per_s2,
+    "coulomb_param_N": lambda s: s.ctrl.observer.coulomb_param_N,
+    "static_weight": lambda s: s.ctrl.observer.static_weight,
+    "net_friction_N": lambda s: s.ctrl.observer.net_friction_N,
+    "observer_dt_s": lambda s: s.ctrl.observer.dt_used_s,  # a fresh sample every lockstep tick
     "state": lambda s: float(s.state),
 }
 
@@ -79,3 +84,18 @@ def test_the_tick_writes_every_field_by_name_on_a_moving_axis():
             assert row[axis_column(i, "p_head_Pa")] != row[axis_column(i, "p_rod_Pa")]
     finally:
         b.close()
+
+
+def test_the_config_sizes_the_ring_from_the_table_the_tick_writes():
+    """The config's locked-memory check counts the ring's real row (a hand-counted 11 fields per axis
+    once let a ring 40 % larger than the limit through)."""
+    from daemon.config import ConfigError
+    from daemon.runtime.telemetry import TelemetryRing
+
+    cfg = load_config(None)
+    ring = TelemetryRing(tuple(cfg.axes), 64)
+    row_bytes = ring.buffer.itemsize * len(ring.buffer) // ring.capacity
+    most = (64 << 20) // row_bytes
+    assert load_config(None, [f"loop.telemetry_rows={most}"]).loop.telemetry_rows == most
+    with pytest.raises(ConfigError, match=rf"loop.telemetry_rows.*{most + 1} rows of {row_bytes} bytes"):
+        load_config(None, [f"loop.telemetry_rows={most + 1}"])

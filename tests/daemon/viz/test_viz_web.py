@@ -17,6 +17,7 @@ import aiohttp
 from daemon.net.keys import KeySpace
 from daemon.net.telemetry_codec import decode_batch, encode_batch
 from daemon.recording import channels as C
+from daemon.runtime.telemetry import AXIS_PIN
 from daemon.viz.hub import Hub
 from daemon.viz.web import WebServer
 
@@ -42,7 +43,7 @@ def batch(first_tick: int, n: int, axis_index: int = 0, stream_id: int = 1):
     vals = np.zeros((n, nf))
     vals[:, 0] = 0.15 + np.arange(n) * 1e-5  # desired
     vals[:, 1] = 0.15                         # measured
-    vals[:, -1] = 3.0                         # MOVING
+    vals[:, AXIS_PIN["state"]] = 3.0          # MOVING
     ticks = first_tick + np.arange(n)
     return decode_batch(encode_batch(axis_index, 2, stream_id, 0, first_tick, ticks, ticks * 1e-3, vals, 0,
                                      1_797_000_000_000_000_000, 5_000_000_000))
