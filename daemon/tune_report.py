@@ -54,9 +54,10 @@ def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, Certifica
     """Both laws' certificates (``daemon.control.certificate``) with the gains in use, as plain data."""
     from dataclasses import asdict
 
-    from daemon.control.certificate import DELAYS, RADIUS_LIMIT, SPEEDS_M_PER_S, certify
+    from daemon.control.certificate import DELAYS, RADIUS_LIMIT, SPEEDS_M_PER_S
     from daemon.control.controllers import ControllerKind
     from daemon.control.gains import control_gains
+    from daemon.experiments.limit_cycle import certify
 
     out: dict[str, CertificateReport] = {}
     for kind in ControllerKind:

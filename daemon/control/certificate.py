@@ -9,8 +9,9 @@ Certified means, for the nominal plant of ``config/plant.toml``:
    the soft limits and mid-stroke (the oil columns differ), at rest and at the listed speeds in both
    directions. The one mode no loop can move (both pressures together in the area ratio, see
    ``LoopModel.modes``) is reported apart and only needs to be stable;
-2. ``limit_cycle.hold_ripple``: a step and hold in lockstep with lap = play = 0 whose hold shows no
-   more than two sensor counts peak to peak.
+2. ``limit_cycle``: a step and hold in lockstep with lap = play = 0 whose hold shows no more than
+   two sensor counts peak to peak (the run is the daemon's tick, so it and the full ``certify``
+   live a floor up, in ``daemon.experiments.limit_cycle``).
 
 Dependency: the daemon reads the plant's parameters (and its linearisation) through
 ``hal.plant_model()`` (the ``hydrotrack.plant_model`` entry point that ``plant_emulator``
@@ -33,7 +34,7 @@ from daemon.control.controllers import ControlGains
 from daemon.control.gains import observer_params
 from daemon.control.loop_model import frequency_grid, loop_model, margins
 
-if TYPE_CHECKING:  # limit_cycle opens a plant through the HAL: imported where the run is made
+if TYPE_CHECKING:
     from daemon.control.limit_cycle import HoldRipple
 
 RADIUS_LIMIT = 0.99
@@ -152,19 +153,3 @@ def certify_linear(axis: AxisConfig, gains: ControlGains, plant_params, sample_p
             rows.append(PointResult(x, v, d, abs(w), abs(np.angle(w)) / (2 * math.pi * sample_period_s),
                                     max(level) if level else math.nan, gm, gmf, pm, pmf))
     return Certificate(gains, tuple(rows), radius_limit, None, tuple(skipped))
-
-
-def certify(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: Sequence[str] = (),
-            limit_cycle: bool = True, with_margins: bool = True, **kw) -> Certificate:
-    """The full certificate: the linear model and the lap- and play-free run (both always made, so
-    ``hydrotrack tune`` shows both figures)."""
-    from dataclasses import replace
-
-    axis = cfg.axes[axis_name]
-    cert = certify_linear(axis, gains, plant_params_for(cfg, plant_set), cfg.sample_period_s,
-                          with_margins=with_margins, **kw)
-    if limit_cycle:
-        from daemon.control.limit_cycle import hold_ripple
-
-        cert = replace(cert, ripple=hold_ripple(cfg, axis_name, gains, configured_plant_set(cfg) + list(plant_set)))
-    return cert

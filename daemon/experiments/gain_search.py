@@ -95,7 +95,7 @@ def _evaluate(args: tuple) -> Candidate:
 def _certificate(cfg: DaemonConfig, plant_set: Sequence[str], gains, plants) -> tuple[bool, float, float]:
     """(certified, worst pole radius, lap- and play-free hold peak-to-peak or nan if not run)."""
     from daemon.control.certificate import certify_linear, configured_plant_set
-    from daemon.control.limit_cycle import hold_ripple
+    from daemon.experiments.limit_cycle import hold_ripple
 
     name = cfg.experiments.compare.axis
     cert = certify_linear(cfg.axes[name], gains, None, cfg.sample_period_s, with_margins=False, plants=plants)

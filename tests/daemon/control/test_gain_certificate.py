@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 from daemon.config import load_config
-from daemon.control.certificate import certify, configured_plant_set, plant_params_for
+from daemon.control.certificate import configured_plant_set, plant_params_for
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
-from daemon.control.limit_cycle import hold_ripple
+from daemon.experiments.limit_cycle import certify, hold_ripple
 
 CONFIG = Path(__file__).resolve().parents[3] / "config"
 # raises=AssertionError: only the certificate's own verdict counts as the expected failure; a crash in

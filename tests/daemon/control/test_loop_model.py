@@ -18,13 +18,13 @@ import scipy.linalg
 
 from daemon.cli import main
 from daemon.config import load_config
-from daemon.control.certificate import certify, certify_linear, linear_plants, plant_params_for
+from daemon.control.certificate import certify_linear, linear_plants, plant_params_for
 from daemon.control.controllers import ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
-from daemon.control.limit_cycle import hold_ripple
 from daemon.control.loop_model import expm, frequency_grid, loop_model, margins, zoh
 from daemon.control.observer import CombinedObserver
 from daemon.experiments.gain_search import _evaluate
+from daemon.experiments.limit_cycle import certify, hold_ripple
 from plant_emulator.linear import linear_params, linearise, operating_point
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import load_plant_params
