@@ -1,14 +1,14 @@
-"""``hydrotrack-emulator``: the plant emulator's command line.
+"""``hydrotrack-emulator`` (also ``python -m plant_emulator``): the plant emulator's one command line.
 
-    hydrotrack-emulator [serve] [options]          the emulator process, UDP face (the default)
-    hydrotrack-emulator can [serve|fault|clear|status] ...    the CANopen face
-    hydrotrack-emulator fault|clear|status --port P ...       talk to a running UDP emulator
+    hydrotrack-emulator [serve] [--face udp|can] [options]       the emulator process (UDP face by default)
+    hydrotrack-emulator fault|clear|status [--face udp|can] --port P ...   talk to a running emulator
     hydrotrack-emulator params [--config F] [--plant-set K=V ...]   (also: --print-params)
-    hydrotrack-emulator bench SECONDS                          (also: --bench SECONDS)
+    hydrotrack-emulator bench SECONDS                              (also: --bench SECONDS)
 
-Each sub-command parses its own options (``hydrotrack-emulator fault --help``); this parser lists
-them. The old spellings stay: options with no sub-command serve (as the experiments start it), and
-``--print-params`` / ``--bench SECONDS`` do what ``params`` / ``bench`` do.
+Both faces take the same sub-commands and the same plant, listening and fail-safe options
+(``plant_emulator/cli_args.py``); each face adds its own (the UDP face's watchdog and peer, the
+CAN face's bus, channel and control port). Each sub-command parses its own options
+(``hydrotrack-emulator serve --face can --help``). Options with no sub-command serve.
 """
 
 from __future__ import annotations
@@ -18,15 +18,16 @@ import json
 import sys
 from collections.abc import Sequence
 
-from plant_emulator.cli_args import EXIT_OK, EXIT_USAGE, add_plant_config_args
+from plant_emulator.cli_args import EXIT_OK, EXIT_USAGE, FACES, add_plant_config_args
 from plant_emulator.params import load_plant_params_or_report
 
 SUBCOMMANDS = {
-    "serve": "run the emulator process, UDP face (hal.wire); the default when no sub-command is given",
-    "can": "run the emulator with a CANopen face (socketcand or a python-can bus); can fault|clear|status",
-    "fault": "inject a fault into a running UDP emulator (stuck, spikes, delay, loss, supply-loss, ...)",
-    "clear": "clear injected faults of a running UDP emulator",
-    "status": "a running UDP emulator's state as JSON",
+    "serve": "run the emulator process: --face udp (hal.wire, the default) or --face can (CANopen devices "
+             "on a socketcand/python-can bus); the default when no sub-command is given",
+    "fault": "inject a fault into a running emulator of either face (stuck, spikes, supply-loss, ...; UDP: "
+             "delay, loss; CAN: pdo-stop, emcy, bus-off, ...)",
+    "clear": "clear injected faults of a running emulator of either face",
+    "status": "a running emulator's state as JSON (either face)",
     "params": "validate the plant parameters and print them as JSON (also: --print-params)",
     "bench": "real-time factor of one axis: simulated seconds per wall second (also: --bench SECONDS)",
 }
@@ -35,7 +36,8 @@ EPILOG = """\
 examples:
   hydrotrack-emulator --port 0 --lockstep             # serve, an ephemeral port (printed)
   hydrotrack-emulator fault --port 47100 stuck --axis x
-  hydrotrack-emulator can --port 29536
+  hydrotrack-emulator serve --face can --port 29536
+  hydrotrack-emulator status --face can --port CONTROL_PORT
   hydrotrack-emulator params --plant-set friction.coulomb_N=180
   hydrotrack-emulator completion bash > /etc/bash_completion.d/hydrotrack-emulator
 
@@ -154,10 +156,40 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if "--print-params" in argv or any(x == "--bench" or x.startswith("--bench=") for x in argv):
         a = build_legacy_parser().parse_args(argv)
         return _params_and_bench(a.config, a.plant_set, a.print_params, a.bench)
-    # serve (also with no arguments at all: the defaults, as before), can, fault, clear, status
-    from plant_emulator.udp_face.server import main as server_main
+    # serve (also with no sub-command: options alone, or no arguments at all), fault, clear, status
+    cmd = head if head in FACE_COMMANDS else "serve"
+    rest = argv[1:] if head in FACE_COMMANDS else argv
+    face = face_of(rest)
+    if face is None:
+        print(f"hydrotrack-emulator {cmd}: --face must be one of {', '.join(FACES)}", file=sys.stderr)
+        return EXIT_USAGE
+    if face == "can":
+        from plant_emulator.can_face import server as can_server
 
-    return server_main(argv)
+        return can_server.serve_main(rest) if cmd == "serve" else can_server.client_main(rest, cmd)
+    from plant_emulator.udp_face import server as udp_server
+
+    if cmd == "serve":
+        return udp_server.serve_main(rest)
+    if cmd == "status":
+        return udp_server.status_main(rest)
+    return udp_server.fault_main(rest, clear=cmd == "clear")
+
+
+#: The sub-commands each face serves itself (the rest are the emulator's own).
+FACE_COMMANDS = ("serve", "fault", "clear", "status")
+
+
+def face_of(argv: Sequence[str]) -> str | None:
+    """The ``--face`` of a face command (the last given; default udp), None when it names no face.
+    The face's own parser reads it again (it lists it in its --help)."""
+    face = "udp"
+    for i, a in enumerate(argv):
+        if a == "--face":
+            face = argv[i + 1] if i + 1 < len(argv) else ""
+        elif a.startswith("--face="):
+            face = a.split("=", 1)[1]
+    return face if face in FACES else None
 
 
 if __name__ == "__main__":  # pragma: no cover

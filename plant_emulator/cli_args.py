@@ -1,5 +1,5 @@
 """Command-line options both emulator faces (UDP ``udp_face/server.py``, CAN ``can_face/server.py``) share,
-and the exit codes of ``hydrotrack-emulator``."""
+the ``--face`` switch of ``hydrotrack-emulator`` and its exit codes."""
 
 from __future__ import annotations
 
@@ -37,3 +37,36 @@ def add_plant_args(ap: argparse.ArgumentParser, lockstep_help: str) -> None:
     ap.add_argument("--lockstep", action="store_true", help=lockstep_help)
     ap.add_argument("--axes", type=axes_arg, default=["x", "y"], help="comma-separated axis names (default x,y)")
     ap.add_argument("--seed", type=int, default=None, help="axis i uses seed + i (default: the plant's)")
+
+
+#: The emulator's faces: what ``--face`` picks (``plant_emulator/cli.py``).
+FACES = ("udp", "can")
+FACE_HELP = "udp: the hal.wire UDP face (default); can: CANopen devices on a socketcand/python-can bus"
+
+
+def add_face_arg(ap: argparse.ArgumentParser) -> None:
+    """``--face``, listed in each face's own parser (the dispatcher has already taken it off)."""
+    ap.add_argument("--face", choices=FACES, default="udp", help=FACE_HELP)
+
+
+def add_serve_args(ap: argparse.ArgumentParser, lockstep_help: str, port_help: str, default_port: int) -> None:
+    """What both faces serve with: the plant, the face, where to listen and the valves' fail-safe."""
+    add_face_arg(ap)
+    add_plant_args(ap, lockstep_help)
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, default=default_port,
+                    help=f"{port_help} (0: ephemeral, printed; default {default_port})")
+    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
+                    help="current of the valve's fail-safe spool position, mA (default 0)")
+
+
+def add_client_args(ap: argparse.ArgumentParser, port_help: str, default_port: int | None) -> None:
+    """How ``fault``/``clear``/``status`` reach a running emulator of either face."""
+    add_face_arg(ap)
+    ap.add_argument("--host", default="127.0.0.1", help="the emulator's address (default 127.0.0.1)")
+    if default_port is None:
+        ap.add_argument("--port", type=int, required=True, help=port_help)
+    else:
+        ap.add_argument("--port", type=int, default=default_port, help=f"{port_help} (default {default_port})")
+    ap.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
+                    help="how long to wait for the reply, s (default 1)")

@@ -1,10 +1,11 @@
 """Start the plant emulator as a separate process on loopback: for a run, a test, a benchmark.
 
-Both faces: ``emulator_process(...)`` starts ``python -m plant_emulator.udp_face.server`` (the UDP face,
-``hal.wire``), ``can_emulator_process(...)`` starts ``python -m plant_emulator.udp_face.server can`` (the CAN
-face, a socketcand endpoint plus the UDP control channel). Each is a context manager: it starts
-the process on 127.0.0.1 with ephemeral ports (the server prints them in its JSON ``listening``
-line), waits for that line with a time-out, and always stops the process (SIGTERM, then SIGKILL).
+Both faces, through the one command line: ``emulator_process(...)`` starts ``python -m plant_emulator
+serve --face udp`` (the UDP face, ``hal.wire``), ``can_emulator_process(...)`` starts ``python -m
+plant_emulator serve --face can`` (the CAN face, a socketcand endpoint plus the UDP control
+channel). Each is a context manager: it starts the process on 127.0.0.1 with ephemeral ports
+(the server prints them in its JSON ``listening`` line), waits for that line with a time-out, and
+always stops the process (SIGTERM, then SIGKILL).
 
 ``spawn_udp`` and ``spawn_can`` are the ``hydrotrack.hal.spawn`` entry points: ``hal.open_backend``
 calls them when a backend's options say ``spawn = {plant options}``, so the process belongs to the
@@ -83,7 +84,7 @@ def server_args(axes: Sequence[str], *, seed: int | None = None, plant_set: Sequ
                 plant_config: str | os.PathLike[str] | None = None,
                 initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
                 watchdog_ms: float = 10_000.0, python: str = sys.executable) -> list[str]:
-    args = [python, "-m", "plant_emulator.udp_face.server", "--host", LOOPBACK, "--port", "0",
+    args = [python, "-m", "plant_emulator", "serve", "--face", "udp", "--host", LOOPBACK, "--port", "0",
             "--axes", ",".join(axes), "--watchdog-ms", repr(float(watchdog_ms))]
     return args + plant_args(axes, seed=seed, plant_set=plant_set, plant_config=plant_config,
                              initial_position_m=initial_position_m, lockstep=lockstep)
@@ -219,7 +220,7 @@ def can_server_args(axes: Sequence[str], *, seed: int | None = None, plant_set: 
                     plant_config: str | os.PathLike[str] | None = None,
                     initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
                     extra: Sequence[str] = (), python: str = sys.executable) -> list[str]:
-    args = [python, "-m", "plant_emulator.udp_face.server", "can", "--host", LOOPBACK, "--port", "0",
+    args = [python, "-m", "plant_emulator", "serve", "--face", "can", "--host", LOOPBACK, "--port", "0",
             "--control-port", "0", "--axes", ",".join(axes)]
     return args + plant_args(axes, seed=seed, plant_set=plant_set, plant_config=plant_config,
                              initial_position_m=initial_position_m, lockstep=lockstep) + list(extra)

@@ -1,12 +1,14 @@
-"""The emulator process with a CAN face: ``hydrotrack-emulator can ...``.
+"""The emulator process with a CAN face: ``hydrotrack-emulator serve --face can ...``.
 
-    hydrotrack-emulator can [serve] [--config F] [--plant-set K=V ...] [--lockstep] [--axes x,y]
+Its command line is ``hydrotrack-emulator`` (``python -m plant_emulator``; ``plant_emulator/cli.py``):
+
+    hydrotrack-emulator serve --face can [--config F] [--plant-set K=V ...] [--lockstep] [--axes x,y]
                             [--host 127.0.0.1] [--port 29536] [--channel can0] [--control-port 0]
                             [--interface socketcand] [--seed N] [--failsafe-current-mA 0]
                             [--position-step-nm N] [--master-node-id 127]
-    hydrotrack-emulator can fault  --port CONTROL_PORT KIND [--axis x] [--device valve] [args]
-    hydrotrack-emulator can clear  --port CONTROL_PORT [--axis x] [--device d] [--kind K]
-    hydrotrack-emulator can status --port CONTROL_PORT
+    hydrotrack-emulator fault  --face can --port CONTROL_PORT KIND [--axis x] [--device valve] [args]
+    hydrotrack-emulator clear  --face can --port CONTROL_PORT [--axis x] [--device d] [--kind K]
+    hydrotrack-emulator status --face can --port CONTROL_PORT
 
 ``--interface socketcand`` (default) serves the bus itself on ``--host``/``--port`` (TCP) for
 python-can's ``socketcand`` interface; any other python-can interface (``socketcan`` with
@@ -38,7 +40,7 @@ from plant_emulator import control_commands
 from plant_emulator.can_face.face import CAN_KINDS, KINDS, ROLES, CanFace
 from plant_emulator.can_face.loop import serve
 from plant_emulator.can_face.transport import PythonCanPort, SocketcandServer
-from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
+from plant_emulator.cli_args import EXIT_UNREACHABLE, add_client_args, add_serve_args
 from plant_emulator.faults import FaultError
 from plant_emulator.params import load_plant_params_or_report
 
@@ -166,25 +168,21 @@ class CanEmulatorProcess:
 
 # -- command line ----------------------------------------------------------------------------------
 def build_serve_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator can", description="plant emulator with a CANopen face: "
-                                 "the valve (CiA 408), position (CiA 406) and pressure (CiA 404) devices of every "
-                                 "axis on one bus.\nSub-commands: [serve] (default), fault, clear, status "
-                                 "(each with --help).",
-                                 epilog="examples:\n  hydrotrack-emulator can --port 29536 --lockstep\n"
-                                        "  hydrotrack-emulator can fault --port CONTROL_PORT pdo-stop --axis x "
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator serve --face can",
+                                 description="plant emulator with a CANopen face: the valve (CiA 408), position "
+                                 "(CiA 406) and pressure (CiA 404) devices of every axis on one bus; fault, clear "
+                                 "and status --face can reach it on its --control-port",
+                                 epilog="examples:\n  hydrotrack-emulator serve --face can --port 29536 --lockstep\n"
+                                        "  hydrotrack-emulator fault --face can --port CONTROL_PORT pdo-stop --axis x "
                                         "--device position",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_plant_args(ap, "each SYNC advances the plant one period (no clock of its own)")
+    add_serve_args(ap, "each SYNC advances the plant one period (no clock of its own)", "socketcand TCP port",
+                   DEFAULT_PORT)
     ap.add_argument("--interface", default="socketcand",
                     help="socketcand: serve the bus on --host/--port (default); else a python-can interface to join")
-    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
-                    help=f"socketcand TCP port (0: ephemeral, printed; default {DEFAULT_PORT})")
     ap.add_argument("--channel", default="can0", help="bus name clients open (socketcand) or python-can channel "
                                                       "(default can0)")
     ap.add_argument("--control-port", type=int, default=0, help="UDP control channel (0: ephemeral, printed)")
-    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
-                    help="current of the valve's fail-safe spool position, mA (default 0)")
     ap.add_argument("--position-step-nm", type=int, default=None, metavar="NM",
                     help="0x6005.01 position step, nm (default: the plant's resolution)")
     ap.add_argument("--master-node-id", type=int, default=127, metavar="ID",
@@ -209,7 +207,7 @@ def serve_main(argv: Sequence[str]) -> int:
             port = PythonCanPort(can.Bus(interface=args.interface, channel=args.channel))
         proc = CanEmulatorProcess(face, port, args.host, args.control_port)
     except (OSError, ValueError, ImportError) as err:
-        print(f"hydrotrack-emulator can: cannot start: {err}", file=sys.stderr)
+        print(f"hydrotrack-emulator serve --face can: cannot start: {err}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, proc.stop)
     signal.signal(signal.SIGINT, proc.stop)
@@ -223,7 +221,8 @@ def serve_main(argv: Sequence[str]) -> int:
 
 
 def build_fault_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hydrotrack-emulator can fault", description="inject a fault into the CAN face")
+    ap = argparse.ArgumentParser(prog="hydrotrack-emulator fault --face can",
+                                 description="inject a fault into the CAN face")
     ap.add_argument("kind", choices=sorted(set(KINDS) | {k.replace("_", "-") for k in KINDS}), help="the fault")
     _client_args(ap)
     ap.add_argument("--axis", default=None, help="axis name (default: every axis)")
@@ -253,13 +252,11 @@ def _int_auto(text: str) -> int:
 
 
 def _client_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--host", default="127.0.0.1", help="the emulator's address (default 127.0.0.1)")
-    ap.add_argument("--port", type=int, required=True, help="the control port the emulator printed")
-    ap.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
-                    help="how long to wait for the reply, s (default 1)")
+    add_client_args(ap, "the control port the emulator printed (control_port)", None)
 
 
-def _client_main(argv: Sequence[str], cmd: str) -> int:
+def client_main(argv: Sequence[str], cmd: str) -> int:
+    """``fault``, ``clear`` or ``status`` (``cmd``) against a running CAN face."""
     from plant_emulator.control_channel import ControlError, request
 
     if cmd == "fault":
@@ -272,7 +269,7 @@ def _client_main(argv: Sequence[str], cmd: str) -> int:
             if value is not None:
                 fields[name] = value
     else:
-        ap = argparse.ArgumentParser(prog=f"hydrotrack-emulator can {cmd}",
+        ap = argparse.ArgumentParser(prog=f"hydrotrack-emulator {cmd} --face can",
                                      description="clear injected faults" if cmd == "clear" else
                                      "the CAN face's state (devices, faults, counters) as JSON")
         _client_args(ap)
@@ -285,22 +282,10 @@ def _client_main(argv: Sequence[str], cmd: str) -> int:
     try:
         reply = request(a.host, a.port, cmd, a.timeout_s, **fields)
     except ControlError as err:
-        print(f"hydrotrack-emulator can: {err}", file=sys.stderr)
+        print(f"hydrotrack-emulator {cmd} --face can: {err}", file=sys.stderr)
         return EXIT_UNREACHABLE
     print(json.dumps(reply.get("faults", reply) if cmd != "status" else reply, indent=None if cmd != "status" else 2))
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("fault", "clear", "status"):
-        return _client_main(argv[1:], argv[0])
-    if argv and argv[0] == "serve":
-        argv = argv[1:]
-    return serve_main(argv)
-
-
-__all__ = ["CAN_KINDS", "CanEmulatorProcess", "main"]
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+__all__ = ["CAN_KINDS", "CanEmulatorProcess", "client_main", "serve_main"]

@@ -1,12 +1,14 @@
 """The emulator process: one ``AxisPlant`` per axis behind a UDP port speaking ``hal.wire``.
 
-    hydrotrack-emulator [serve] [--config F] [--lockstep] [--plant-set K=V ...] [--axes x,y]
+Its command line is ``hydrotrack-emulator`` (``python -m plant_emulator``; ``plant_emulator/cli.py``),
+the UDP face being the default ``--face udp``:
+
+    hydrotrack-emulator serve [--face udp] [--config F] [--lockstep] [--plant-set K=V ...] [--axes x,y]
                         [--host 127.0.0.1] [--port 47100] [--watchdog-ms 20] [--seed N]
                         [--failsafe-current-mA 0] [--peer HOST:PORT]
     hydrotrack-emulator fault  --port P <kind> [--axis x] [args]     (inject a fault at run time)
     hydrotrack-emulator clear  --port P [--axis x] [--kind K]
     hydrotrack-emulator status --port P
-    hydrotrack-emulator can ...                                      (the CAN face: plant_emulator/can_face/server.py)
 
 Real time: the plant integrates on CLOCK_MONOTONIC with absolute 1-period deadlines; every period it
 takes the newest COMMAND that arrived, steps every axis, samples the sensors and sends one SENSOR frame
@@ -44,7 +46,7 @@ from typing import Any
 
 from hal import wire
 from plant_emulator import control_commands
-from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
+from plant_emulator.cli_args import EXIT_UNREACHABLE, add_client_args, add_serve_args
 from plant_emulator.faults import AXIS_KINDS, KINDS, FaultError, FaultState
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantParams, load_plant_params_or_report
@@ -485,15 +487,11 @@ def build_serve_parser() -> argparse.ArgumentParser:
                                  "UDP face (hal.wire): real time on its own 1 ms clock, or --lockstep",
                                  epilog="example:\n  hydrotrack-emulator serve --port 0 --lockstep --axes x,y",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_plant_args(ap, "advance one period per COMMAND (no clock of its own)")
-    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
-                    help=f"UDP port (0: ephemeral, printed; default {DEFAULT_PORT})")
+    add_serve_args(ap, "advance one period per COMMAND (no clock of its own)", "UDP port (data and control)",
+                   DEFAULT_PORT)
     ap.add_argument("--watchdog-ms", type=float, default=DEFAULT_WATCHDOG_MS, metavar="MS",
                     help=f"valve-amplifier watchdog: fail-safe after this long without a COMMAND, ms "
                          f"(default {DEFAULT_WATCHDOG_MS:g})")
-    ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
-                    help="current of the valve's fail-safe spool position, mA (default 0)")
     ap.add_argument("--rt-priority", type=int, default=70, metavar="N",
                     help="SCHED_FIFO priority for the real-time mode, best effort (0: do not ask; default 70)")
     ap.add_argument("--peer", type=_hostport, default=None, metavar="HOST:PORT",
@@ -526,13 +524,10 @@ def build_fault_parser(prog: str = "hydrotrack-emulator fault") -> argparse.Argu
 
 
 def _client_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--host", default="127.0.0.1", help="the emulator's address (default 127.0.0.1)")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"its UDP port (default {DEFAULT_PORT})")
-    ap.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
-                    help="how long to wait for the reply, s (default 1)")
+    add_client_args(ap, "its UDP port", DEFAULT_PORT)
 
 
-def _fault_main(argv: Sequence[str], clear: bool = False) -> int:
+def fault_main(argv: Sequence[str], clear: bool = False) -> int:
     from plant_emulator.control_channel import ControlError, request
 
     if clear:
@@ -559,7 +554,7 @@ def _fault_main(argv: Sequence[str], clear: bool = False) -> int:
     return 0
 
 
-def _status_main(argv: Sequence[str]) -> int:
+def status_main(argv: Sequence[str]) -> int:
     from plant_emulator.control_channel import ControlError, request
 
     ap = argparse.ArgumentParser(prog="hydrotrack-emulator status", description="a running emulator's state "
@@ -610,24 +605,3 @@ def serve_main(argv: Sequence[str]) -> int:
         server.close()
         print(json.dumps({"event": "stopped", **server.counters}), file=sys.stderr, flush=True)
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "can":  # the CAN face (CANopen devices on a socketcand/python-can bus)
-        from plant_emulator.can_face.server import main as can_main
-
-        return can_main(argv[1:])
-    if argv and argv[0] == "fault":
-        return _fault_main(argv[1:])
-    if argv and argv[0] == "clear":
-        return _fault_main(argv[1:], clear=True)
-    if argv and argv[0] == "status":
-        return _status_main(argv[1:])
-    if argv and argv[0] == "serve":
-        argv = argv[1:]
-    return serve_main(argv)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -18,7 +18,7 @@ from daemon.cli import build_parser, main
 
 REPO = Path(__file__).resolve().parents[2]
 HT = [sys.executable, "-m", "daemon.cli"]
-EMU = [sys.executable, "-m", "plant_emulator.cli"]
+EMU = [sys.executable, "-m", "plant_emulator"]
 
 
 def _env() -> dict[str, str]:
@@ -58,8 +58,10 @@ BAD = [
     (EMU, ["params", "--plant-set", "friction.colomb_N=1"]),
     (EMU, ["--print-params", "--plant-set", "friction.coulomb_N=-1"]),
     (EMU, ["bench"]),
-    (EMU, ["can", "fault", "--port", "1", "emcy", "--code", "zz"]),
-    (EMU, ["can", "--interface", "socketcand", "--port", "x"]),
+    (EMU, ["fault", "--face", "can", "--port", "1", "emcy", "--code", "zz"]),
+    (EMU, ["serve", "--face", "can", "--interface", "socketcand", "--port", "x"]),
+    (EMU, ["serve", "--face", "vcan"]),
+    (EMU, ["status", "--face"]),
 ]
 
 
@@ -77,7 +79,7 @@ def test_a_usage_error_is_exit_2_with_a_reason_and_no_traceback(cmd, argv, tmp_p
     (HT, ["enable", "--via", "socket", "--socket", "{tmp}/none.sock"]),
     (HT, ["ctl", "--socket", "{tmp}/none.sock", "status"]),
     (EMU, ["status", "--port", "9", "--timeout-s", "0.2"]),
-    (EMU, ["can", "status", "--port", "9", "--timeout-s", "0.2"]),
+    (EMU, ["status", "--face", "can", "--port", "9", "--timeout-s", "0.2"]),
 ], ids=["status-socket", "enable-socket", "ctl", "emulator-status", "emulator-can-status"])
 def test_nobody_listening_is_exit_3_on_every_transport(cmd, argv, tmp_path):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
@@ -123,7 +125,7 @@ def test_emulator_completion_and_subcommands_in_its_help():
     r = subprocess.run([*EMU, "completion", "bash"], env=_env(), capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "fault" in r.stdout
     h = subprocess.run([*EMU, "--help"], env=_env(), capture_output=True, text=True, timeout=60).stdout
-    for sub in ("serve", "can", "fault", "clear", "status", "params", "bench"):
+    for sub in ("serve", "fault", "clear", "status", "params", "bench"):
         assert f"\n    {sub} " in h, sub
 
 
@@ -154,8 +156,8 @@ def _emulator_parsers():
     yield "hydrotrack-emulator bench", ecli.build_bench_parser()
     yield "hydrotrack-emulator serve", server.build_serve_parser()
     yield "hydrotrack-emulator fault", server.build_fault_parser()
-    yield "hydrotrack-emulator can", can_server.build_serve_parser()
-    yield "hydrotrack-emulator can fault", can_server.build_fault_parser()
+    yield "hydrotrack-emulator serve --face can", can_server.build_serve_parser()
+    yield "hydrotrack-emulator fault --face can", can_server.build_fault_parser()
 
 
 def test_every_option_of_every_command_has_help():

@@ -28,7 +28,7 @@ AXES = ["x", "y"]
 
 @contextlib.contextmanager
 def emulator(*extra: str, lockstep: bool = True, seed: int = 11):
-    args = [sys.executable, "-m", "plant_emulator.udp_face.server", "--port", "0", "--seed", str(seed), *extra]
+    args = [sys.executable, "-m", "plant_emulator", "serve", "--port", "0", "--seed", str(seed), *extra]
     if lockstep:
         args.append("--lockstep")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -257,7 +257,7 @@ def test_fault_cli_and_malformed_datagrams():
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 for junk in (b"", b"hello", b"HT\x09\x01\x02\x00", wire.pack_hello(0, 0)[:-1]):
                     s.sendto(junk, ("127.0.0.1", port))
-            cli = [sys.executable, "-m", "plant_emulator.udp_face.server"]
+            cli = [sys.executable, "-m", "plant_emulator"]
             r = subprocess.run([*cli, "fault", "--port", str(port), "open-circuit", "--axis", "y"],
                                capture_output=True, text=True, timeout=10)
             assert r.returncode == 0, r.stderr
