@@ -42,7 +42,6 @@ from daemon.config import DaemonConfig, QuasistaticExperiment
 from daemon.experiments.friction_id import hysteresis_width_N, rms
 from daemon.experiments.offline import lowpass_derivative, lowpass_zero_phase
 from daemon.experiments.session import (
-    ExperimentAborted,
     ExperimentRefused,
     Progress,
     SineCurrent,
@@ -169,10 +168,7 @@ def _run_realtime(ses, sig: Signals, n: int, amp_A: float, period_s: float, lo: 
     d = sig.data
     guard, k0, held, done = None, None, 0, False
     while guard is None and not done:
-        ses.until(ses.loop.t_s + 0.02)
-        rows, cursor, lost = ring.read(cursor)
-        if lost:
-            raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
+        rows, cursor = ses.rows_since(cursor)
         for r in rows:
             if r[k_t] < t0 - 0.5 * dt:
                 continue

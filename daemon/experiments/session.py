@@ -238,6 +238,15 @@ class Session:
         else:
             self._wait(lambda: self.loop.t_s >= t_s, f"loop time {t_s:.3f} s", t_s - self.loop.t_s + 5.0)
 
+    def rows_since(self, cursor: int, step_s: float = 0.02):
+        """Real time: run the loop ``step_s`` on, then the telemetry rows since ``cursor`` ->
+        (rows, new cursor); a row lost to the ring aborts (the recording would have gaps)."""
+        self.until(self.loop.t_s + step_s)
+        rows, cursor, lost = self.loop.telemetry.read(cursor)
+        if lost:
+            raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
+        return rows, cursor
+
     def post(self, msg) -> None:
         """Hand a command or a move to the loop's mailbox; the next tick serves it."""
         self.loop.post(msg)

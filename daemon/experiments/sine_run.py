@@ -324,12 +324,9 @@ def _run_realtime(ses: Session, s: SinusoidExperiment, sig: Signals, live: Combi
     k0: int | None = None
     reset_index = None
     while sig.n < n:
-        ses.until(ses.loop.t_s + 0.02)
+        rows, cursor = ses.rows_since(cursor)
         if pm.done and not pm.ok:
             raise ExperimentAborted(f"axis {ses.axis_name}: the sinusoid was not taken ({pm.reason})")
-        rows, cursor, lost = ring.read(cursor)
-        if lost:
-            raise ExperimentAborted(f"{lost} telemetry rows were lost: the recording would have gaps")
         for r in rows:
             if r[k_t] < t_rec0 - 0.5 * dt:
                 continue

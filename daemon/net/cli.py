@@ -541,34 +541,37 @@ def cmd_record(args) -> int:
 
 
 def write_csv(path: Path, axes: list[str], batches: dict[str, list]) -> int:
-    """Join the axes' batches by tick: one CSV row per tick, the ring's column names; an axis
-    missing at a tick leaves its cells empty. Float32 values with 9 significant digits (exact)."""
+    """Join the axes' batches by tick: one CSV row per tick, the ring's column names, in the
+    project's one CSV format (``daemon.runtime.recorder.CsvWriter``); an axis missing at a tick
+    leaves its values NaN. Float32 values, 9 significant digits (exact)."""
     import numpy as np
 
     from daemon.net.telemetry_codec import FIELDS
-    from daemon.runtime.telemetry import AXIS_FIELDS
+    from daemon.runtime.recorder import CsvWriter
+    from daemon.runtime.telemetry import AXIS_FIELDS, columns
 
+    nf = len(AXIS_FIELDS)
     per_axis: dict[str, dict[int, np.ndarray]] = {}
     times: dict[int, float] = {}
     for axis in axes:
         rows: dict[int, np.ndarray] = {}
         for b in batches.get(axis, []):
             ticks, t_s = b.ticks, b.t_s
-            vals = b.rows[:, len(FIELDS) - len(AXIS_FIELDS):]
+            vals = b.rows[:, len(FIELDS) - nf:]
             for i in range(b.row_count):
                 k = int(ticks[i])
                 rows[k] = vals[i]
                 times.setdefault(k, float(t_s[i]))
         per_axis[axis] = rows
     ticks_all = sorted(times)
+    out = np.full((len(ticks_all), 2 + nf * len(axes)), np.nan)
+    for r, k in enumerate(ticks_all):
+        out[r, 0], out[r, 1] = k, times[k]
+        for ai, a in enumerate(axes):
+            v = per_axis[a].get(k)
+            if v is not None:
+                out[r, 2 + ai * nf:2 + (ai + 1) * nf] = v
     path.parent.mkdir(parents=True, exist_ok=True)
-    empty = "," * (len(AXIS_FIELDS) - 1)
     with path.open("w") as f:
-        f.write(",".join(["tick", "t_s", *(f"{a}.{fld}" for a in axes for fld in AXIS_FIELDS)]) + "\n")
-        for k in ticks_all:
-            cells = [str(k), f"{times[k]:.6f}"]
-            for a in axes:
-                v = per_axis[a].get(k)
-                cells.append(empty if v is None else ",".join(f"{float(x):.9g}" for x in v))
-            f.write(",".join(cells) + "\n")
+        CsvWriter(f, columns(axes)).write(out)
     return len(ticks_all)

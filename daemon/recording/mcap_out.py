@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from daemon.recording import channels as C
+from daemon.runtime.recorder import RingRecorder
 
 if TYPE_CHECKING:
     from daemon.timing.anchor import TimeAnchor
@@ -117,23 +118,17 @@ class McapSink:
         self._f.close()
 
 
-class McapRecorder:
+class McapRecorder(RingRecorder):
     """``hydrotrack run --record F.mcap``: the ring to MCAP off the tick (same contract as CsvRecorder:
     lossless in lockstep through the ring's reader tracking, counted losses in real time)."""
 
     STATUS_PERIOD_S = 0.5
 
     def __init__(self, ring, path: Path | str, lossless: bool, log, status=None) -> None:
-        self.ring = ring
+        super().__init__(ring, "recorder-mcap", path, lossless, log)  # the ring read as CsvRecorder reads it
         self.status = status  # the daemon's status(): /status every STATUS_PERIOD_S, /faults on change
         self._status_due = 0.0
         self._faults = C.FaultsOnChange()
-        self.path = Path(path)
-        self.lossless = lossless
-        self.log = log
-        self.rows = 0
-        self.lost = 0
-        self._cursor = ring.written
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.sink: McapSink | None = None
@@ -142,8 +137,7 @@ class McapRecorder:
 
     def start(self) -> None:
         self.sink = McapSink(self.path, self.ring.axes)
-        if self.lossless:
-            self.ring.track("recorder-mcap", self._cursor)
+        self.reader.attach()
         self._thread = threading.Thread(target=self._run, name="hydrotrack-recorder-mcap", daemon=True)
         self._thread.start()
 
@@ -155,17 +149,11 @@ class McapRecorder:
         sink = self.sink
         if sink is None:
             raise RuntimeError("McapRecorder flushed before start()")
-        rows, self._cursor, lost = self.ring.read(self._cursor, max_rows=4096)
-        if self.lossless:
-            self.ring.track("recorder-mcap", self._cursor)
-        if lost:
-            self.lost += lost
-            self.log.warning("recorder lost rows", lost=lost)
+        rows, first_row, _ = self.reader.read(max_rows=4096)
         if len(rows):
             if sink.anchor is None:
                 sink.anchor = self.ring.anchor
-            sink.write_ring_rows(rows, self._cursor - len(rows))
-            self.rows += len(rows)
+            sink.write_ring_rows(rows, first_row)
 
     def _run(self) -> None:
         import time
@@ -222,7 +210,7 @@ class McapRecorder:
                 for _ in range(1 + self.ring.capacity // 4096):  # the loop has stopped: what is left
                     self._flush_locked()
                 self.sink.close({"rows": self.rows, "lost_rows": self.lost, "source": "hydrotrack run --record"})
-        self.ring.track("recorder-mcap", None)
+        self.reader.detach()
         self.log.info("recording written", path=str(self.path), rows=self.rows, lost=self.lost)
 
 

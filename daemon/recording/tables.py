@@ -4,7 +4,6 @@ record types (``experiments.record.Recording`` and ``experiments.signals.Signals
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import sys
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from daemon.recording import channels as C
+from daemon.runtime.recorder import CsvWriter
 
 
 def fields_of(units: Mapping[str, str]) -> dict[str, str]:
@@ -28,17 +28,15 @@ def _ticks(t: np.ndarray) -> np.ndarray:
 
 
 def write_axis_csv(path: Path, axis: str, units: Mapping[str, str], data: Mapping[str, np.ndarray]) -> Path:
-    """``tick``, ``t_s``, then ``<axis>.<field>`` for every column (9 significant digits)."""
+    """``tick``, ``t_s``, then ``<axis>.<field>`` for every column, in the project's one CSV format
+    (``daemon.runtime.recorder.CsvWriter``)."""
     names = [n for n in units if n != "t"]
     fields = fields_of(units)
     t = np.asarray(data["t"], dtype=float)
     ticks = _ticks(t)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["tick", "t_s", *(C.csv_column(axis, fields[n]) for n in names)])
-        cols = [data[n] for n in names]
-        for k, tt, *row in zip(ticks.tolist(), t.tolist(), *cols, strict=True):
-            w.writerow([k, f"{tt:.9g}", *(f"{v:.9g}" for v in row)])
+    rows = np.column_stack([ticks, t, *(np.asarray(data[n], dtype=float) for n in names)])
+    with path.open("w") as f:
+        CsvWriter(f, ["tick", "t_s", *(C.csv_column(axis, fields[n]) for n in names)]).write(rows)
     return path
 
 

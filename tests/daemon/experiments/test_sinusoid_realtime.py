@@ -66,8 +66,11 @@ def test_observer_online_in_real_time_estimates_the_velocity(cfg, started_emulat
     assert len(started_emulators) == 1 and started_emulators[0].proc.poll() is not None
     sig = r.signals
     move = slice(r.move_start_index, r.move_end_index)
-    # the live velocity estimate (the row's velocity pin) follows the reference velocity
-    assert np.corrcoef(sig["v_hat"][move], sig["v_d"][move])[0, 1] > 0.9
+    # the live velocity estimate (the row's velocity pin) follows the reference velocity; by the median,
+    # since a loop stalled by the machine's load spikes the estimate on the few ticks after it
+    v_pk = s.amplitude_m * 2 * np.pi / s.period_s
+    assert np.median(np.abs(sig["v_hat"][move] - sig["v_d"][move])) < 0.1 * v_pk
+    assert np.max(sig["v_hat"][move]) > 0.5 * v_pk and np.min(sig["v_hat"][move]) < -0.5 * v_pk
     assert np.all((sig["static_weight"] >= 0.0) & (sig["static_weight"] <= 1.0))
     assert np.any(sig["static_weight"][move] == 0.0) and np.any(sig["static_weight"][move] > 0.0)
     summary = OO.analyse(r)
