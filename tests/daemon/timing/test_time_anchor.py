@@ -14,6 +14,7 @@ from daemon.net.messages import event_json, telemetry_json
 from daemon.runtime.api import Event
 from daemon.runtime.daemon import Daemon
 from daemon.runtime.loop import ControlLoop
+from daemon.runtime.telemetry import row_width
 from daemon.timing.anchor import TimeAnchor, anchor_for, iso_utc
 from daemon.timing.clock import RealTimeClock
 
@@ -98,6 +99,6 @@ def test_events_and_telemetry_json_place_loop_time_in_utc():
     ev = event_json(Event("fault", 1.5, None, "x", {}), 7, anchor=a)
     assert ev["t_utc_ns"] == a.utc_ns + 1_500_000_000 and ev["loop_start_utc_ns"] == a.utc_ns
     assert abs(a.utc_ns + 2_000_000_000 - time.time_ns()) < 50_000_000
-    row = [123.0, 0.123] + [0.0] * 22
+    row = [123.0, 0.123] + [0.0] * (row_width(2) - 2)  # the pin table's row, not a counted one
     assert telemetry_json(row, ("x", "y"), a)["t_utc_ns"] == a.utc_ns + 123_000_000
     assert telemetry_json(row, ("x", "y"))["t_utc_ns"] is None
