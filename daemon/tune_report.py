@@ -21,6 +21,7 @@ class LaplessHold(TypedDict):
     position_pp_counts: float
     current_pp_A: float
     settled: bool
+    fault: NotRequired[str]  # the loop stopped the hold (no figure): why
 
 
 class CertificateReport(TypedDict):
@@ -63,14 +64,18 @@ def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, Certifica
     for kind in ControllerKind:
         cert = certify(cfg, axis_name, control_gains(cfg.axes[axis_name], kind, cfg.sample_period_s))
         rip = cert.ripple
+        hold: LaplessHold | None = None
+        if rip is not None:
+            hold = {"position_pp_m": rip.position_pp_m, "position_pp_counts": rip.position_pp_counts,
+                    "current_pp_A": rip.current_pp_A, "settled": rip.settled}
+            if rip.fault:
+                hold["fault"] = rip.fault
         out[kind.value] = {
             "certified": cert.ok, "linear_ok": cert.linear_ok, "radius_limit": RADIUS_LIMIT,
             "worst": asdict(cert.worst),
             "by_speed_and_delay": [asdict(cert.summary(v, d)) for v in SPEEDS_M_PER_S for d in DELAYS],
             "points": [asdict(r) for r in cert.rows],
-            "lapless_hold": None if rip is None else {
-                "position_pp_m": rip.position_pp_m, "position_pp_counts": rip.position_pp_counts,
-                "current_pp_A": rip.current_pp_A, "settled": rip.settled},
+            "lapless_hold": hold,
             "skipped": list(cert.skipped),
         }
     return out
@@ -93,7 +98,9 @@ def format_certificate(name: str, cert: dict[str, CertificateReport]) -> list[st
                          f"{r['pole_Hz']:6.0f} {r['position_m']:6.3f} {r['gain_margin_dB']:7.1f} "
                          f"{r['phase_margin_deg']:7.0f}  {'-' if lvl != lvl else format(lvl, '.4f'):>11s}{flag}")
         h = c["lapless_hold"]
-        if h is not None:
+        if h is not None and "fault" in h:
+            lines.append(f"    lap = play = 0, step and hold: no figure, {h['fault']} -> LIMIT CYCLE or worse")
+        elif h is not None:
             lines.append(f"    lap = play = 0, step and hold: {h['position_pp_m'] * 1e3:.3f} mm "
                          f"({h['position_pp_counts']:.0f} counts), {h['current_pp_A'] * 1e3:.2f} mA peak to peak "
                          f"-> {'settles' if h['settled'] else 'LIMIT CYCLE'}")

@@ -27,6 +27,15 @@ class HoldRipple:
     current_pp_A: float
     position_pp_counts: float
     settled: bool  # position p-p within ``max_counts`` sensor counts
+    #: Why the run gave no figure ("" when it did): the loop refused the step or latched a fault
+    #: (the figures are then inf, and it does not settle).
+    fault: str = ""
+
+
+def faulted(reason: str) -> HoldRipple:
+    """A hold the loop's supervision stopped: no figure, and not settled."""
+    inf = float("inf")
+    return HoldRipple(inf, inf, inf, False, reason)
 
 
 def ripple_of(positions_m: Sequence[float], currents_A: Sequence[float], resolution_m: float,

@@ -6,7 +6,8 @@ tick and the valve (``hal.delay.CommandDelay``: the HAL's, not a copy of the tic
 ``ControlLoop`` (``daemon/runtime/loop.py``, what ``hydrotrack run`` runs) in lockstep: every axis
 enabled on its first sample, the axis under test on the gains to certify, a small quintic step
 handed over in that same tick, then the hold. Its figures are the measured positions and the
-applied currents over the end of the hold (``daemon.control.limit_cycle.ripple_of``).
+applied currents over the end of the hold (``daemon.control.limit_cycle.ripple_of``); a refused step
+or a fault the loop latched gives no figure and does not settle (``HoldRipple.fault`` says why).
 
 ``certify`` is the full certificate: the linear model (``daemon.control.certificate``) and this run.
 """
@@ -20,7 +21,7 @@ import hal
 from daemon.config import DaemonConfig
 from daemon.control.certificate import Certificate, certify_linear, configured_plant_set, plant_params_for
 from daemon.control.controllers import ControlGains
-from daemon.control.limit_cycle import NO_DEADBAND, HoldRipple, ripple_of
+from daemon.control.limit_cycle import NO_DEADBAND, HoldRipple, faulted, ripple_of
 from daemon.control.trajectory import TrajectoryError
 from daemon.runtime.faults import fault_message
 from daemon.runtime.loop import ControlLoop
@@ -30,10 +31,6 @@ from daemon.timing.clock import LockstepClock
 from hal.delay import CommandDelay
 
 _FAULT = int(AxisState.FAULT)
-
-
-class HoldFaulted(RuntimeError):
-    """The loop refused the step or latched a fault during the hold: the run is not the figure asked for."""
 
 
 def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: Sequence[str] = (),
@@ -80,11 +77,11 @@ def hold_ripple(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_se
             loop.tick(clock.wait_next())
             clock.end_compute()
             if k == 0 and not step.ok:
-                raise HoldFaulted(f"axis {axis_name}: the step was not taken ({step.reason})")
+                return faulted(f"axis {axis_name}: the step was not taken ({step.reason})")
             for s in loop.slots:
-                if s.state == _FAULT:
-                    raise HoldFaulted(f"axis {s.name} faulted in the lap-free hold at t = {s.fault_t_s:.3f} s "
-                                      f"({fault_message(s.fault_code, s.fault_a, s.fault_b, s.fault_detail)})")
+                if s.state == _FAULT:  # the loop made its valves safe in that tick; the hold has no figure
+                    return faulted(f"axis {s.name} faulted in the lap-free hold at t = {s.fault_t_s:.3f} s "
+                                   f"({fault_message(s.fault_code, s.fault_a, s.fault_b, s.fault_detail)})")
             if k >= n - n_win:
                 xs.append(slot.ctrl.position_m)  # the sample this tick read
                 cur.append(applied.current_A)    # what reached the valve this tick
@@ -106,4 +103,4 @@ def certify(cfg: DaemonConfig, axis_name: str, gains: ControlGains, plant_set: S
     return cert
 
 
-__all__ = ["HoldFaulted", "certify", "hold_ripple"]
+__all__ = ["certify", "hold_ripple"]

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+import re
+
 import pytest
 
 from daemon.config import load_config
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
-from daemon.experiments.limit_cycle import HoldFaulted, hold_ripple
+from daemon.experiments.limit_cycle import hold_ripple
 from daemon.runtime import loop as loop_module
 
 pytestmark = pytest.mark.timeout(120)
@@ -30,17 +33,19 @@ def test_the_hold_is_ticked_by_control_loop(cfg, monkeypatch):
     g = control_gains(cfg.axes["x"], ControllerKind.PD, cfg.sample_period_s)
     r = hold_ripple(cfg, "x", g, hold_s=0.2, window_s=0.1)
     assert len(ticks) == round(0.3 / cfg.sample_period_s)  # every sample of the run is one tick of the loop
-    assert r.settled
+    assert r.settled and r.fault == ""
 
 
 def test_the_hold_is_supervised_like_the_service(cfg):
-    """Outside the soft limits the loop faults on its first tick: the hold reports that, not a figure."""
+    """Outside the soft limits the loop faults on its first tick: the hold reports that, not a figure,
+    and it does not settle (the certificate and the gain search refuse it)."""
     lim = cfg.axes["x"].limits
     g = control_gains(cfg.axes["x"], ControllerKind.PD, cfg.sample_period_s)
-    with pytest.raises(HoldFaulted, match="faulted in the lap-free hold.*soft limits"):
-        hold_ripple(cfg, "x", g, start_m=lim.soft_max_m + 4e-3, step_m=-6e-3)
-    with pytest.raises(HoldFaulted, match="the step was not taken.*outside"):
-        hold_ripple(cfg, "x", g, start_m=lim.soft_max_m - 1e-3, step_m=2e-3)
+    r = hold_ripple(cfg, "x", g, start_m=lim.soft_max_m + 4e-3, step_m=-6e-3)
+    assert not r.settled and r.position_pp_m == math.inf
+    assert re.search("faulted in the lap-free hold.*soft limits", r.fault), r.fault
+    r = hold_ripple(cfg, "x", g, start_m=lim.soft_max_m - 1e-3, step_m=2e-3)
+    assert not r.settled and re.search("the step was not taken.*outside", r.fault), r.fault
 
 
 @pytest.mark.parametrize("delay", [1, 2])
