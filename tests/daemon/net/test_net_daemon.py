@@ -14,6 +14,7 @@ from daemon.net.client import DaemonClient
 from daemon.net.telemetry_codec import GapTracker, decode_batch
 from daemon.runtime.process import daemon_process
 from plant_emulator.process import emulator_process
+from tests.support.hil import TOLERANT_STALE
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -24,7 +25,7 @@ def rig(tmp_path_factory):
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     with emulator_process(["x", "y"], seed=4, lockstep=False, watchdog_ms=100.0) as emu:  # not under test here
         sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}",
-                "--set", f'zenoh.listen=["{ep}"]']
+                "--set", f'zenoh.listen=["{ep}"]', *TOLERANT_STALE]
         with daemon_process(default_config_path(), tmp / "ctl.sock", extra=sets) as d:
             with DaemonClient(load_config(), connect=[ep], timeout_s=3.0) as c:
                 assert c.alive(10.0)

@@ -19,6 +19,7 @@ import pytest
 
 from daemon.config import load_config
 from daemon.runtime.control_socket import MAX_REQUEST_BYTES, ControlServer, read_line, request
+from tests.support.hil import TOLERANT_STALE
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -175,7 +176,7 @@ def test_hil_200_idle_connections_and_a_50_MB_line_leave_the_axes_enabled(tmp_pa
     from plant_emulator.process import emulator_process
 
     sets = ["--set", 'hal.backend="emulator"', "--set", "hal.options.timeout_ms=100",
-            "--set", "zenoh.enabled=false"]
+            "--set", "zenoh.enabled=false", *TOLERANT_STALE]
     with emulator_process(["x", "y"], seed=3, lockstep=False, watchdog_ms=100.0) as emu:
         with daemon_process(default_config_path(), tmp_path / "ctl.sock",
                             extra=[*sets, "--set", f"hal.options.port={emu.port}"]) as d:

@@ -17,6 +17,7 @@ import time
 import pytest
 
 from daemon.runtime.instance_lock import InstanceLock, InstanceLockError, default_lock_dir, instance_keys, lock_name
+from tests.support.hil import TOLERANT_STALE
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -77,7 +78,7 @@ def test_hil_a_second_daemon_is_refused_and_leaves_the_first_untouched(tmp_path)
     sock = tmp_path / "ctl.sock"
     with emulator_process(["x", "y"], seed=3, lockstep=False, watchdog_ms=100.0) as emu:
         sets = ["--set", 'hal.backend="emulator"', "--set", f"hal.options.port={emu.port}",
-                "--set", "hal.options.timeout_ms=100", "--set", "zenoh.enabled=false"]
+                "--set", "hal.options.timeout_ms=100", "--set", "zenoh.enabled=false", *TOLERANT_STALE]
         with daemon_process(default_config_path(), sock, extra=sets) as first:
             assert first.request("enable")["ok"]
             inode = sock.stat().st_ino
@@ -99,7 +100,7 @@ def test_hil_a_second_daemon_is_refused_and_leaves_the_first_untouched(tmp_path)
                 assert not (tmp_path / "other.sock").exists()
             # The first kept its socket (same file), its link and its axes.
             assert sock.stat().st_ino == inode
-            time.sleep(0.3)  # a taken-over link would fault sensor_stale within 20 ms
+            time.sleep(0.3)  # a taken-over link would fault sensor_stale within the (widened) 100 ms
             st = first.request("status")
             assert st["state"] == "ENABLED" and st["faults"] == [], st
             assert first.events("fault") == []

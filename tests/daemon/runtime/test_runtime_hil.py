@@ -25,6 +25,7 @@ daemon killed          emulator watchdog  20 ms + one emulator tick (the valve a
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import threading
@@ -35,6 +36,7 @@ import pytest
 from daemon.runtime.process import daemon_process
 from plant_emulator.control_channel import request as emu_request
 from plant_emulator.process import emulator_process
+from tests.support.hil import TOLERANT_STALE
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -80,18 +82,34 @@ def _overrides(port: int, **extra: str) -> list[str]:
     return out
 
 
-@pytest.fixture
-def rig(tmp_path):
-    """(emulator, daemon, notify socket): a real-time emulator and a daemon with the systemd env."""
+@contextlib.contextmanager
+def _rig(tmp_path, extra: list[str]):
     notify = NotifySocket(tmp_path / "notify.sock")
     # The valve watchdog is not under test here (the daemon-killed test has its own at 20 ms): 100 ms
     # keeps a multi-ms stall of this VM (docs/results.md, "Soak") from tripping it in a test about detection.
-    with emulator_process(AXES, seed=3, lockstep=False, watchdog_ms=100.0) as emu:
-        env = {"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "1000000"}
-        with daemon_process(_default_config(), tmp_path / "ctl.sock",
-                            extra=_overrides(emu.port), env=env) as d:
-            yield emu, d, notify
-    notify.close()
+    try:
+        with emulator_process(AXES, seed=3, lockstep=False, watchdog_ms=100.0) as emu:
+            env = {"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "1000000"}
+            with daemon_process(_default_config(), tmp_path / "ctl.sock",
+                                extra=[*_overrides(emu.port), *extra], env=env) as d:
+                yield emu, d, notify
+    finally:
+        notify.close()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    """(emulator, daemon, notify socket): a real-time emulator and a daemon with the systemd env,
+    the daemon's stale time-out widened against this VM's stalls (tests/support/hil.py)."""
+    with _rig(tmp_path, TOLERANT_STALE) as r:
+        yield r
+
+
+@pytest.fixture
+def rig_default_stale(tmp_path):
+    """The same with the default config's 20 ms stale time-out: for the test that measures it."""
+    with _rig(tmp_path, []) as r:
+        yield r
 
 
 def _default_config():
@@ -150,8 +168,8 @@ def test_moves_both_axes_and_speaks_the_notify_protocol(rig):
     ("supply_loss", {"pressure_Pa": 0.0}, ("pressure_range", "following_error"), 0.350),
     ("valve_stuck", {"current_A": 0.003}, ("following_error", "valve_saturated"), 0.500),
 ])
-def test_each_injected_fault_gives_fault_and_safe_output_within_its_bound(rig, kind, args, code, bound_s):
-    emu, d, notify = rig
+def test_each_injected_fault_gives_fault_and_safe_output_within_its_bound(request, kind, args, code, bound_s):
+    emu, d, notify = request.getfixturevalue("rig_default_stale" if code == "sensor_stale" else "rig")
     assert d.request("enable")["ok"]
     wait_state(d, "ENABLED")
     t_inject = inject(emu, kind, None if kind == "loss" else "x", **args)
@@ -242,7 +260,8 @@ def test_emulator_killed_faults_the_daemon_safe(tmp_path):
 
 def test_daemon_killed_emulator_watchdog_takes_the_spool_fail_safe(tmp_path):
     with emulator_process(AXES, seed=3, lockstep=False, watchdog_ms=20.0) as emu:
-        with daemon_process(_default_config(), tmp_path / "ctl.sock", extra=_overrides(emu.port)) as d:
+        with daemon_process(_default_config(), tmp_path / "ctl.sock",
+                            extra=[*_overrides(emu.port), *TOLERANT_STALE]) as d:
             time.sleep(0.3)
             d.request("reset")  # a start-up stall of this VM may have tripped the 20 ms watchdog already
             assert d.request("enable")["ok"]

@@ -34,6 +34,7 @@ from daemon.viz.process import viz_process
 from plant_emulator.control_channel import request as emu_request
 from plant_emulator.process import emulator_process
 from tests.support.cdp import chromium_page, chromium_path
+from tests.support.hil import TOLERANT_STALE
 
 pytestmark = [pytest.mark.timeout(180),
               pytest.mark.skipif(chromium_path() is None,
@@ -64,7 +65,7 @@ def live_rig(tmp_path):
     # watchdog has its own tests in test_runtime_hil).
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=200.0) as emu:
         sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}",
-                "--set", f'zenoh.listen=["{endpoint}"]']
+                "--set", f'zenoh.listen=["{endpoint}"]', *TOLERANT_STALE]
         with daemon_process(config, tmp_path / "ctl.sock", extra=sets) as d:
             with viz_process(config, endpoint, token_file=token_file) as v:
                 yield emu, d, v, endpoint

@@ -249,8 +249,8 @@ _DAEMON = textwrap.dedent("""
     host, port, channel = sys.argv[1], int(sys.argv[2]), sys.argv[3]
     # generous supervision on our side (a loaded test machine), the valve's own time-out under test
     b = hal.create("can", ["x", "y"], {"interface": "socketcand", "host": host, "port": port,
-                                       "channel": channel, "valve_rpdo_timeout_ms": 20, "bus_silent_ms": 1000,
-                                       "pdo_timeout_ms": 100, "heartbeat_timeout_ms": 1000}, 1e-3)
+                                       "channel": channel, "valve_rpdo_timeout_ms": 20, "bus_silent_ms": 5000,
+                                       "pdo_timeout_ms": 500, "heartbeat_timeout_ms": 5000}, 1e-3)
     b.open()
     cmds = [ValveCommand("x", 0.004), ValveCommand("y", -0.004)]
     t = time.monotonic()

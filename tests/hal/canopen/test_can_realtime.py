@@ -50,15 +50,23 @@ def test_sync_mode_in_real_time_moves_the_plant_and_stamps_the_sync():
 
 def test_event_timer_mode_and_its_staleness_bound():
     with InProcessCan(["x"], lockstep=False) as rig:
-        b = rig.backend(sensor_transmission="event", pdo_timeout_ms=5, valve_rpdo_timeout_ms=200)
+        b = rig.backend(sensor_transmission="event", pdo_timeout_ms=5, valve_rpdo_timeout_ms=500,
+                        heartbeat_ms=1000, heartbeat_timeout_ms=3000)  # a 300 ms pause of our ticks below
         transmissions = rig.call(lambda f: [n.tpdo.transmission for n in f.nodes])
         assert transmissions == [10, 254, 254, 254]  # the sensors on their own 1 ms timers
+        fresh = _run(b, [ValveCommand("x")], 200)
+        assert fresh >= 0.5 * 200 and not b.read()[0].device_fault  # two free-running 1 ms clocks beat
+        # The sensor's own 1 ms timer, whatever our ticks do: 300 ms with no tick at all, and the
+        # TPDOs still came at about 1 kHz. The window is long and the floor low (40 %) because this
+        # shared VM stalls a process for 20-30 ms now and then (tests/support/hil.py); the ceiling
+        # catches TPDOs sent per tick on top of the timer. The rate itself is a bench figure.
         pdos0 = b.watches[1].pdo_count
         t0 = time.monotonic()
-        fresh = _run(b, [ValveCommand("x")], 200)
-        rate_hz = (b.watches[1].pdo_count - pdos0) / (time.monotonic() - t0)
-        assert 800 <= rate_hz <= 1100  # the sensor's own 1 ms timer, whatever our ticks do
-        assert fresh >= 0.5 * 200 and not b.read()[0].device_fault  # two free-running 1 ms clocks beat
+        time.sleep(0.3)
+        b.read()
+        expected = (time.monotonic() - t0) * 1000.0
+        got = b.watches[1].pdo_count - pdos0
+        assert 0.4 * expected <= got <= 1.1 * expected + 5, (got, expected)
         rig.call(lambda f: f.inject("pdo_stop", "x", "p_head"))
         t0 = time.monotonic()
         while not b.read()[0].device_fault:
@@ -95,11 +103,13 @@ def test_a_configuration_that_does_not_fit_the_bus_is_refused_before_opening():
 
 def test_a_pause_of_the_daemon_is_not_a_silent_bus():
     with InProcessCan(["x"], lockstep=False) as rig:
-        b = rig.backend(bus_silent_ms=20, heartbeat_ms=1000, heartbeat_timeout_ms=3000, valve_rpdo_timeout_ms=500,
+        # bus_silent 60 ms (not 20): a stall of this shared VM inside a run of ticks is a silent bus
+        # for real; the pauses below are 150 ms, so a judge that counted them would still trip.
+        b = rig.backend(bus_silent_ms=60, heartbeat_ms=1000, heartbeat_timeout_ms=3000, valve_rpdo_timeout_ms=500,
                         pdo_timeout_ms=50)
-        time.sleep(0.05)  # between open() and the first tick, and no heartbeat on the bus meanwhile
+        time.sleep(0.15)  # between open() and the first tick, and no heartbeat on the bus meanwhile
         assert not b.read()[0].device_fault
         _run(b, [ValveCommand("x")], 20)
-        time.sleep(0.05)  # a 50 ms stall of the loop: no SYNC went out, so no TPDO was due
+        time.sleep(0.15)  # a 150 ms stall of the loop: no SYNC went out, so no TPDO was due
         _run(b, [ValveCommand("x")], 20)
         assert not b.read()[0].device_fault
