@@ -123,7 +123,10 @@ def test_status_says_which_config_the_daemon_runs_on(installed, tmp_path):
     venv, site, elsewhere, env = installed
     ht = str(venv / "bin/hydrotrack")
     sock = tmp_path / "ctl.sock"
-    proc = subprocess.Popen([ht, "run", "--socket", str(sock), "--set", "zenoh.enabled=false"], cwd=elsewhere,
+    # Its own lock directory: the machine-wide default would refuse this daemon while any other runs.
+    locks = json.dumps(str(tmp_path / "locks"))
+    proc = subprocess.Popen([ht, "run", "--socket", str(sock), "--set", "zenoh.enabled=false",
+                             "--set", f"loop.lock_dir={locks}"], cwd=elsewhere,
                             env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     try:

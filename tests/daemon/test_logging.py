@@ -148,7 +148,7 @@ def test_the_service_prefixes_its_lines_when_stderr_is_the_journal(tmp_path):
     base = {k: v for k, v in os.environ.items() if not k.startswith(("HYDROTRACK", "JOURNAL_STREAM"))}
     base["PYTHONPATH"] = str(repo)
     cmd = [sys.executable, "-m", "daemon.cli", "run", "--duration-s", "0.2", "--set", "zenoh.enabled=false",
-           "--socket", str(tmp_path / "ctl.sock")]
+           "--socket", str(tmp_path / "ctl.sock"), "--set", f"loop.lock_dir={json.dumps(str(tmp_path / 'locks'))}"]
     out = {}
     for name in ("journal", "file"):
         path = tmp_path / f"{name}.log"

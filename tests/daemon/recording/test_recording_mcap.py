@@ -49,6 +49,7 @@ def run_lockstep(tmp_path: Path, record: Path, duration_s: float = 0.4) -> subpr
     script.write_text(SCRIPT)
     return subprocess.run([sys.executable, "-m", "daemon.cli", "run",
                            "--set", "zenoh.enabled=false", "--set", "hal.options.seed=7",
+                           "--set", f"loop.lock_dir={json.dumps(str(tmp_path / 'locks'))}",  # not the machine's
                            "--socket", str(tmp_path / f"{record.stem}.sock"), "--duration-s", str(duration_s),
                            "--script", str(script), "--record", str(record)],
                           cwd=REPO, capture_output=True, text=True, timeout=60)

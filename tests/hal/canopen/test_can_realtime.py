@@ -28,7 +28,10 @@ def _run(b, cmds, n, period_s=0.001):
             last = s[0].seq
         b.write(cmds)
         t += period_s
-        time.sleep(max(0.0, t - time.monotonic()))
+        now = time.monotonic()
+        if t < now:
+            t = now  # late (a stall of this VM): skip the missed ticks as the daemon's clock does, no burst
+        time.sleep(t - now)
     return fresh
 
 
