@@ -3,12 +3,14 @@
 The stability certificate (``daemon/control/certificate.py``) and its plots linearise the plant's own
 equations. They reach them through the ``hydrotrack.plant_model`` entry point, the way a backend is
 reached through ``hydrotrack.hal``, so the dependency rule ``daemon -> hal <- plant_emulator`` holds
-for them too: the daemon names the capability, never this package.
+for them too: the daemon names the capability, never this package. ``robustness_variants(params)``
+gives the plants a gain set must stay certified on (``plant_set`` override lists, ``variants``).
 """
 
 from __future__ import annotations
 
 from plant_emulator.linear import linearise
 from plant_emulator.params import load_plant_params
+from plant_emulator.variants import robustness_variants
 
-__all__ = ["linearise", "load_plant_params"]
+__all__ = ["linearise", "load_plant_params", "robustness_variants"]

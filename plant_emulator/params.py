@@ -19,6 +19,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from plant_emulator.valve import null_leakage_split
+
 CONFIG_DIR_ENV = "HYDROTRACK_CONFIG_DIR"
 PLANT_CONFIG_NAME = "plant.toml"
 
@@ -165,6 +167,19 @@ class PlantParams(_Section):
                 f"initial_position_m ({self.initial_position_m}) must lie within the stroke "
                 f"[0, {self.cylinder.stroke_m}]"
             )
+        lk, o = self.leakage, self.oil
+        if lk.null_bias_adjusted and lk.valve_null_m3_per_s_per_Pa > 0.0:
+            c2 = 2.0 * lk.valve_null_m3_per_s_per_Pa
+            phi = null_leakage_split(self.cylinder.head_area_m2, self.cylinder.rod_side_area_m2,
+                                     o.supply_pressure_Pa, o.tank_pressure_Pa, True,
+                                     lk.cross_port_m3_per_s_per_Pa / c2)
+            if not 0.0 <= phi <= 1.0:
+                raise ValueError(
+                    f"leakage.cross_port_m3_per_s_per_Pa ({lk.cross_port_m3_per_s_per_Pa}) is too large against "
+                    f"leakage.valve_null_m3_per_s_per_Pa ({lk.valve_null_m3_per_s_per_Pa}) for the null "
+                    f"adjustment (null_bias_adjusted) to hold the axis at zero current: the head port's "
+                    f"leakage share from supply would be {phi:.2f}, outside 0..1"
+                )
         if self.sensors.pressure_full_scale_Pa < self.oil.supply_pressure_Pa:
             raise ValueError(
                 f"sensors.pressure_full_scale_Pa ({self.sensors.pressure_full_scale_Pa}) is below "

@@ -1,23 +1,40 @@
-"""The plant shows what the paper reports about the plant (section II and its figures), qualitatively:
+"""The plant's calibration: every row of the table in docs/results.md ("Plant calibration").
 
-1. quasi-static open-loop test (2.5 mA sinusoid, 100 s period): stick, a deadband of ~2 mA, travel
-   within the stroke from mid-stroke;
-2. friction-velocity curve: Coulomb-like with hysteresis and a soft stick-to-slip transition;
-3. dynamic friction in fast motion well below the breakaway level;
-4. a P controller (10 mA/mm) on a slow sinusoid lags and dwells (flat peaks) at the reversals;
-5. a real hydraulic resonance near the computed oil-spring natural frequency.
+The plant is fitted to what the paper observed on its machine (sections V and VII), one observable per
+parameter group; this file checks each row, on the plant of config/plant.toml:
+
+1. Table II's PD (K1 = 1e4 mA/m, K2 = 110 mA/(m/s)) is stable at 0, 1 and 2 samples of loop delay
+   (the stability certificate) and lags 12 +- 1 ms on the compare move (flow gain);
+2. the quasi-static test (2.5 mA sinusoid, 100 s period, open loop) moves only above about 2 mA, the
+   threshold the valve's null pressure gain and the breakaway force predict (``deadband``), and sticks
+   at the reversals; with static friction removed the threshold falls well below (to the Coulomb share);
+3. dynamic friction at 0.2 m/s is about 48 % of the breakaway force;
+4. a P controller (10 mA/mm) on a slow sinusoid dwells at the reversals (flat peaks);
+5. the friction-velocity curve: Coulomb-like with hysteresis and a soft stick-to-slip transition;
+6. the oil-spring mode near the computed natural frequency, damped by the flow-pressure coefficient.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from daemon.config import load_config
+from daemon.control.certificate import certify
+from daemon.control.controllers import ControllerKind
+from daemon.control.gains import control_gains
+from daemon.experiments.compare import run_one
+from plant_emulator.deadband import threshold_current_A
 from plant_emulator.friction import lugre, stribeck_N
+from plant_emulator.linear import linearise
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import load_plant_params
+
+PERIOD_S, AMPLITUDE_A = 100.0, 2.5e-3  # the paper's quasi-static test (section V-A)
+GROSS_M = 0.5e-3  # gross motion: 20 sensor counts (pre-sliding alone stays below ~0.1 mm)
 
 
 @pytest.fixture(scope="module")
@@ -26,39 +43,156 @@ def params():
 
 
 @pytest.fixture(scope="module")
-def quasistatic(params):
-    """The paper's quasi-static test: open loop, i = 2.5 mA sin(2 pi t / 100 s), from mid-stroke."""
+def cfg():
+    return load_config()
+
+
+def table_ii_pd(cfg):
+    """Table II's PD: K1 = 1e4 mA/m, K2 = 110 mA/(m/s) (the config's i_th and limits)."""
+    return replace(control_gains(cfg.axes["x"], ControllerKind.PD, cfg.sample_period_s),
+                   k1_A_per_m=10.0, k2_A_per_m_per_s=0.110)
+
+
+def quasistatic_run(params, duration_s: float):
+    """Open loop, i = 2.5 mA sin(2 pi t / 100 s), from mid-stroke: (t, i, x, v, friction)."""
     plant = AxisPlant(params, seed=1)
-    t, i, x, f = [], [], [], []
-    for k in range(100_000):
-        tk = k * 1e-3
-        ik = 0.0025 * math.sin(2 * math.pi * tk / 100.0)
-        plant.step(ik)
-        t.append(tk + 1e-3)
-        i.append(ik)
-        x.append(plant.position_m)
-        f.append(plant.friction_N)
-    return np.array(t), np.array(i), np.array(x), np.array(f), params.initial_position_m
+    n = int(round(duration_s / 1e-3))
+    out = np.empty((5, n))
+    for k in range(n):
+        i = AMPLITUDE_A * math.sin(2 * math.pi * k * 1e-3 / PERIOD_S)
+        plant.step(i)
+        out[:, k] = (k * 1e-3 + 1e-3, i, plant.position_m, plant.velocity_m_per_s, plant.friction_N)
+    return out
 
 
-@pytest.mark.slow
-def test_quasistatic_deadband_stick_and_travel(quasistatic, params):
-    t, i, x, _, x0 = quasistatic
-    dx = np.abs(x - x0)
-    below = t < 100.0 * math.asin(1.5 / 2.5) / (2 * math.pi)  # until |i| first reaches 1.5 mA
-    assert dx[below].max() < 0.1e-3  # only pre-sliding of the seals, no motion
-    k_move = int(np.argmax(dx > 0.5e-3))
-    threshold_mA = i[k_move] * 1e3
-    print(f"quasi-static test: motion starts at {threshold_mA:.2f} mA (t = {t[k_move]:.1f} s); "
-          f"travel {x.min() * 1e3:.1f} .. {x.max() * 1e3:.1f} mm")
-    assert 1.5 < threshold_mA < 2.5
-    # across the zero crossing of the current (|i| < 0.47 mA; the torque-motor play keeps the spool
-    # open a little longer on the falling side): the rod sticks
-    window = (t > 47.0) & (t < 53.0)
-    assert np.ptp(x[window]) < 0.1e-3
+def motion_onset_A(run, sign: int, i0: int, x_rest: float) -> float:
+    """The current at which the motion that takes the rod GROSS_M from rest started: the last sample
+    before the gross motion at which the velocity was still below 0.2 mm/s."""
+    _, i, x, v, _ = run
+    k_gross = i0 + int(np.argmax(sign * (x[i0:] - x_rest) > GROSS_M))
+    assert sign * (x[k_gross] - x_rest) > GROSS_M, "no gross motion"
+    slow = np.flatnonzero(sign * v[i0:k_gross] <= 2e-4)
+    return float(sign * i[i0 + slow[-1] + 1])
+
+
+@pytest.fixture(scope="module")
+def quasistatic(params):
+    return quasistatic_run(params, PERIOD_S)
+
+
+@pytest.fixture(scope="module")
+def quasistatic_no_stiction(params):
+    """The same test with static friction removed (breakaway = Coulomb level): the first quarter."""
+    p = load_plant_params(None, [f"friction.static_N={params.friction.coulomb_N!r}"])
+    return p, quasistatic_run(p, 0.3 * PERIOD_S)
+
+
+def test_table_ii_pd_is_certified_at_zero_one_and_two_samples_of_delay(cfg):
+    cert = certify(cfg, "x", table_ii_pd(cfg), delays=(0, 1, 2), with_margins=False)
+    w = cert.worst
+    print(f"Table II PD: worst |z| {w.radius:.4f} ({w.pole_Hz:.0f} Hz) at {w.velocity_m_per_s:+.2f} m/s, "
+          f"x {w.position_m:.3f} m, delay {w.delay_samples}; lap-free hold {cert.ripple.position_pp_counts:.0f} counts")
+    assert {r.delay_samples for r in cert.rows} == {0, 1, 2}
+    assert cert.ok, (w, cert.ripple)
+
+
+def test_table_ii_pd_lags_12_ms_on_the_compare_move(cfg):
+    m = run_one(cfg, ControllerKind.PD, "embedded", gains=table_ii_pd(cfg)).metrics
+    print(f"Table II PD on the compare move: lag {m.lag_s * 1e3:.1f} ms, eq. 33 {m.rms_position_m * 1e3:.4f} mm, "
+          f"peak current {m.peak_current_A * 1e3:.1f} mA")
+    assert m.lag_s == pytest.approx(0.012, abs=0.0011)
+    assert m.peak_current_A < cfg.axes["x"].valve.rated_current_mA * 1e-3  # within the valve's current
+
+
+def test_quasistatic_moves_only_above_about_2_mA_and_sticks_at_reversals(quasistatic, params):
+    t, i, x, v, f = quasistatic
+    x0 = params.initial_position_m
+    half = len(t) // 2
+    th_pos = motion_onset_A(quasistatic, 1, 0, x0)
+    th_neg = motion_onset_A(quasistatic, -1, half, x[half])
+    predicted = [threshold_current_A(params, params.friction.static_N, s) for s in (1, -1)]
+    print(f"quasi-static: motion starts at {th_pos * 1e3:.2f} mA (+), {th_neg * 1e3:.2f} mA (-); "
+          f"predicted from the breakaway force and the null pressure gain {predicted[0] * 1e3:.2f}, "
+          f"{predicted[1] * 1e3:.2f} mA; travel {x.min() * 1e3:.1f} .. {x.max() * 1e3:.1f} mm")
+    for th, pred in zip((th_pos, th_neg), predicted, strict=True):
+        assert 1.7e-3 < th < 2.4e-3
+        # static friction against the pressure gain (the breakaway varies 4 % per stroke)
+        assert th == pytest.approx(pred, rel=0.1)
+    # below 1.5 mA only the pre-sliding of the contacts (no gross motion)
+    below = t < PERIOD_S * math.asin(1.5 / 2.5) / (2 * math.pi)
+    assert np.abs(x[below] - x0).max() < 0.2 * GROSS_M
+    # stick at the reversals: around each zero crossing of the current the rod stands still
+    for t_rev in (50.0, 100.0):
+        window = (t > t_rev - 3.0) & (t < min(t_rev + 3.0, t[-1]))
+        assert np.ptp(x[window]) < 0.1e-3, t_rev
+        assert np.abs(v[window]).max() < 1e-3, t_rev
     # it does move, both ways, and stays inside the stroke
-    assert x.max() - x0 > 0.02 and x0 - x[t > 50.0].min() > 0.02 + (x0 - x[t > 50.0].max())
+    assert x.max() - x0 > 0.02 and x[half] - x[half:].min() > 0.02
     assert 0.005 < x.min() and x.max() < params.cylinder.stroke_m - 0.005
+
+
+def test_without_static_friction_the_threshold_falls_well_below(quasistatic, quasistatic_no_stiction, params):
+    """The paper: the deadband is mainly static friction. Removing it leaves the Coulomb share (and the
+    torque-motor play), less than half of the threshold."""
+    p, run = quasistatic_no_stiction
+    th = motion_onset_A(quasistatic, 1, 0, params.initial_position_m)
+    th0 = motion_onset_A(run, 1, 0, p.initial_position_m)
+    predicted = threshold_current_A(p, p.friction.coulomb_N)
+    print(f"threshold {th * 1e3:.2f} mA with static friction, {th0 * 1e3:.2f} mA without "
+          f"({100 * th0 / th:.0f} %; predicted {predicted * 1e3:.2f} mA)")
+    assert th0 < 0.5 * th
+    assert th0 == pytest.approx(predicted, rel=0.15)
+
+
+def test_dynamic_friction_at_0_2_m_per_s_is_about_48_percent_of_breakaway(quasistatic, params):
+    breakaway_N = float(np.abs(quasistatic[4]).max())
+    plant = AxisPlant(params, seed=1, initial_position_m=0.02)
+    for _ in range(300):
+        plant.step(0.024)  # ~0.2 m/s with the calibrated flow gain
+    v, f = plant.velocity_m_per_s, plant.friction_N
+    print(f"breakaway {breakaway_N:.0f} N (quasi-static), friction at {v:.3f} m/s: {f:.0f} N "
+          f"({100 * f / breakaway_N:.0f} %)")
+    assert v == pytest.approx(0.2, abs=0.02)
+    assert abs(plant.acceleration_m_per_s2) < 5.0  # steady
+    assert 0.42 < f / breakaway_N < 0.54
+
+
+def _flat_s(sig: np.ndarray, centre: float, band_m: float = 50e-6) -> list[float]:
+    """For each extremum of ``sig`` away from ``centre``: how long it stays within ``band_m`` of it."""
+    out = []
+    for k in range(1, len(sig) - 1):
+        is_peak = sig[k] >= sig[k - 1] and sig[k] > sig[k + 1]
+        is_trough = sig[k] <= sig[k - 1] and sig[k] < sig[k + 1]
+        if not (is_peak or is_trough) or abs(sig[k] - centre) < 0.5 * np.ptp(sig) * 0.75:
+            continue
+        a, b = k, k
+        while a > 0 and abs(sig[a] - sig[k]) < band_m:
+            a -= 1
+        while b < len(sig) - 1 and abs(sig[b] - sig[k]) < band_m:
+            b += 1
+        out.append((b - a) * 1e-3)
+    return out
+
+
+def test_p_controller_on_a_sinusoid_has_flat_peaks(params):
+    """Paper section V-B: under a low-gain P controller the peaks are flat: at each reversal the rod
+    stops in the static-friction regime until the current has swung through the deadband."""
+    plant = AxisPlant(params, seed=1)
+    kp, f_Hz, amp, x0 = 10.0, 0.5, 0.02, plant.position_m  # 10 A/m = 10 mA/mm
+    xd, x = [], []
+    for k in range(6000):
+        xdk = x0 + amp * math.sin(2 * math.pi * f_Hz * k * 1e-3)
+        xm = plant.calibration.position_m(plant.measure().position_counts)
+        plant.step(max(-0.0357, min(0.0357, kp * (xdk - xm))))
+        xd.append(xdk)
+        x.append(plant.position_m)
+    xd_a, x_a = np.array(xd[2000:]), np.array(x[2000:])
+    flat, flat_ideal = _flat_s(x_a, x0), _flat_s(xd_a, x0)
+    print(f"P 10 mA/mm on 0.5 Hz, 20 mm: within 2 counts of each peak for "
+          f"{', '.join(f'{1e3 * s:.0f}' for s in flat)} ms (the reference: {1e3 * flat_ideal[0]:.0f} ms)")
+    assert len(flat) == len(flat_ideal) == 4  # two peaks, two troughs in 4 s
+    assert min(flat) > 1.3 * max(flat_ideal)
+    assert np.abs(x_a - xd_a).max() < 3e-3  # it tracks: stable, bounded error
 
 
 def test_friction_velocity_hysteresis_and_soft_transition(params):
@@ -102,59 +236,25 @@ def test_friction_velocity_hysteresis_and_soft_transition(params):
     assert (k_peak - k_zero) * h > 1e-3  # the peak is not at zero velocity: pre-sliding first
 
 
-@pytest.mark.slow
-def test_dynamic_friction_well_below_breakaway(quasistatic, params):
-    breakaway_N = np.abs(quasistatic[3]).max()
-    plant = AxisPlant(params, seed=1, initial_position_m=0.02)
-    for _ in range(300):
-        plant.step(0.016)
-    v, f = plant.velocity_m_per_s, plant.friction_N
-    print(f"breakaway {breakaway_N:.0f} N (quasi-static), friction at {v:.3f} m/s: {f:.0f} N "
-          f"({100 * f / breakaway_N:.0f} %)")
-    assert 0.15 < v < 0.3
-    assert abs(plant.acceleration_m_per_s2) < 5.0  # steady
-    assert f < 0.6 * breakaway_N
 
-
-def test_p_controller_lags_and_dwells_at_reversals(params):
+def test_oil_spring_mode_near_its_natural_frequency_and_damped(params):
+    """The oil-spring (hydraulic) mode of the linearised plant at mid-stroke and 0.1 m/s: at the
+    frequency the oil springs and the mass give, and damped by the flow-pressure coefficient K_c that
+    also sets the deadband (zeta_h ~ K_c / A sqrt(beta M / V)); the bleed-free plant rings."""
     plant = AxisPlant(params, seed=1)
-    kp, f_Hz, amp, x0 = 10.0, 0.5, 0.02, plant.position_m  # 10 A/m = 10 mA/mm
-    xd, x = [], []
-    for k in range(6000):
-        t = k * 1e-3
-        xdk = x0 + amp * math.sin(2 * math.pi * f_Hz * t)
-        xm = plant.calibration.position_m(plant.measure().position_counts)
-        plant.step(max(-0.0357, min(0.0357, kp * (xdk - xm))))
-        xd.append(xdk)
-        x.append(plant.position_m)
-    xd, x = np.array(xd[2000:]), np.array(x[2000:])
-    v = np.gradient(x, 1e-3)
-    vd = np.gradient(xd, 1e-3)
-    dwell = np.count_nonzero(np.abs(v) < 1e-3) / 4  # four reversals in 4 s
-    dwell_ideal = np.count_nonzero(np.abs(vd) < 1e-3) / 4
-    lags = list(range(80))
-    rms = [np.sqrt(np.mean((x[80:] - xd[80 - L:len(xd) - L]) ** 2)) for L in lags]
-    lag_ms = lags[int(np.argmin(rms))]
-    print(f"P 10 A/m on 0.5 Hz, 20 mm: lag {lag_ms} ms, dwell at reversals {dwell:.0f} ms "
-          f"(the reference's {dwell_ideal:.0f} ms), error {np.sqrt(np.mean((x - xd) ** 2)) * 1e3:.2f} mm RMS")
-    assert lag_ms >= 5
-    assert dwell > 3 * dwell_ideal
-    assert np.abs(x - xd).max() < 3e-3  # it tracks: stable, bounded error
+    wn_Hz = plant.hydraulic_natural_frequency_rad_s(0.15) / (2 * math.pi)
 
+    def mode(p):
+        ev = np.linalg.eigvals(linearise(p, 0.15, 0.1).a)
+        e = min((e for e in ev if e.imag > 0), key=lambda e: abs(abs(e) / (2 * math.pi) - wn_Hz))
+        return abs(e) / (2 * math.pi), -e.real / abs(e)
 
-def test_hydraulic_resonance_rings_near_computed_frequency(params):
-    plant = AxisPlant(params, seed=1, initial_position_m=0.05)
-    for _ in range(200):
-        plant.step(0.008)
-    acc = []
-    for _ in range(150):
-        plant.step(0.016)
-        acc.append(plant.acceleration_m_per_s2)
-    a = np.array(acc[3:]) - np.mean(acc[3:])
-    n = 8 * len(a)
-    spec = np.abs(np.fft.rfft(a * np.hanning(len(a)), n))
-    peak_Hz = np.fft.rfftfreq(n, 1e-3)[int(np.argmax(spec))]
-    wn_Hz = plant.hydraulic_natural_frequency_rad_s(plant.position_m) / (2 * math.pi)
-    print(f"acceleration rings at {peak_Hz:.0f} Hz; oil-spring natural frequency there {wn_Hz:.0f} Hz")
+    f_Hz, zeta = mode(params)
+    _, zeta_tight = mode(load_plant_params(None, ["leakage.cross_port_m3_per_s_per_Pa=0",
+                                                  "leakage.valve_null_m3_per_s_per_Pa=0"]))
+    print(f"oil-spring mode {f_Hz:.0f} Hz (computed natural frequency {wn_Hz:.0f} Hz), zeta_h {zeta:.2f}; "
+          f"without the leakage paths {zeta_tight:.3f}")
     assert 50.0 < wn_Hz < 150.0
-    assert abs(peak_Hz - wn_Hz) < 0.25 * wn_Hz
+    assert f_Hz == pytest.approx(wn_Hz, rel=0.15)
+    assert 0.2 < zeta < 0.7
+    assert zeta_tight < 0.5 * zeta

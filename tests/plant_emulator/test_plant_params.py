@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -24,6 +25,14 @@ def test_default_config_loads_and_is_the_repo_file(monkeypatch):
     assert p.valve.rated_current_A == pytest.approx(0.0357)
 
 
+def _replace_value(text: str, key: str, new: str) -> str:
+    """``text`` with the line ``key = <value>`` replaced by ``new``, whatever the value is today (a
+    recalibration must not silently turn these tests into no-ops)."""
+    out, n = re.subn(rf"^{key} = [^#\n]*", new + " ", text, count=1, flags=re.M)
+    assert n == 1, f"no '{key} = ...' line in plant.toml"
+    return out
+
+
 def test_every_toml_value_has_a_source_comment():
     for n, line in enumerate(REPO_TOML.read_text().splitlines(), 1):
         s = line.strip()
@@ -32,7 +41,7 @@ def test_every_toml_value_has_a_source_comment():
 
 
 def test_env_config_dir(tmp_path, monkeypatch):
-    data = REPO_TOML.read_text().replace("coulomb_N = 150.0", "coulomb_N = 123.0")
+    data = _replace_value(REPO_TOML.read_text(), "coulomb_N", "coulomb_N = 123.0")
     (tmp_path / "plant.toml").write_text(data)
     monkeypatch.setenv("HYDROTRACK_CONFIG_DIR", str(tmp_path))
     assert load_plant_params().friction.coulomb_N == 123.0
@@ -93,7 +102,7 @@ def test_non_physical_values_rejected_with_path(override, path):
 
 def test_misspelled_key_in_file_is_an_error(tmp_path):
     bad = tmp_path / "plant.toml"
-    bad.write_text(REPO_TOML.read_text().replace("coulomb_N = 150.0", "colomb_N = 150.0"))
+    bad.write_text(_replace_value(REPO_TOML.read_text(), "coulomb_N", "colomb_N = 150.0"))
     with pytest.raises(PlantConfigError) as ei:
         load_plant_params(bad)
     assert "friction.colomb_N" in str(ei.value) and "unknown key" in str(ei.value)
@@ -121,3 +130,15 @@ def test_cli_prints_params_json(capsys):
 def test_cli_rejects_bad_params(capsys):
     assert cli_main(["--plant-set", "friction.colomb_N=1"]) == 2
     assert "friction.colomb_N" in capsys.readouterr().err
+
+
+def test_a_cross_port_bleed_the_valve_null_cannot_balance_is_an_error():
+    """With the null adjusted at commissioning (the axis holds at zero current), the head port's null
+    leakage must come from supply in a share between 0 and 1; a cross-port bleed beyond ~4.8 x the
+    valve's null leakage would need a negative conductance (a plant that pumps oil from nowhere)."""
+    lk = load_plant_params().leakage
+    with pytest.raises(PlantConfigError, match="cross_port_m3_per_s_per_Pa"):
+        load_plant_params(None, [f"leakage.cross_port_m3_per_s_per_Pa={10 * 2 * lk.valve_null_m3_per_s_per_Pa!r}"])
+    # without the null adjustment any bleed is physical
+    load_plant_params(None, [f"leakage.cross_port_m3_per_s_per_Pa={10 * 2 * lk.valve_null_m3_per_s_per_Pa!r}",
+                             "leakage.null_bias_adjusted=false"])
