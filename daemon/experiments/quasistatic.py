@@ -303,7 +303,14 @@ def _direction(sign: int, i0: int, i1: int, t: np.ndarray, cur: np.ndarray, x: n
     k_gross = int(moved[0])
     slow = np.flatnonzero(sign * vs[:k_gross] <= onset_v)
     k_on = int(slow[-1]) + 1 if slow.size else 0
-    fast = np.flatnonzero(sign * vs > onset_v)
+    fast = k_on + np.flatnonzero(sign * vs[k_on:] > onset_v)
+    if fast.size == 0:
+        # the gross motion was a creep (the force of the previous stroke relaxing, or the rod sliding
+        # slower than onset_v throughout): no start of motion to attribute a threshold current to
+        res.update(moved=False, threshold_current_A=None, creep_m=float(xs[-1] - xs[0]),
+                   note=f"creep only: {abs(xs[-1] - xs[0]) * 1e3:.2f} mm, never faster than "
+                        f"{onset_v * 1e3:.2f} mm/s; the threshold lies above the amplitude")
+        return res
     k_stop = min(int(fast[-1]) + 1, xs.size - 1)
     k_vpk = k_on + int(np.argmax(sign * vs[k_on:k_stop + 1]))
     k_bk = int(np.argmax(sign * fs[: k_vpk + 1]))

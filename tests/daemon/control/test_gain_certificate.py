@@ -1,13 +1,11 @@
 """Every gain set the config ships, certified on the plant of config/plant.toml (daemon.control.certificate).
 
-On the plant as calibrated today no gain set with K2 >= 0 passes: at 0.02 m/s mid-stroke the oil-spring
-mode is itself unstable (Stribeck slope of the friction, about -1.5 kN s/m with the bristle dynamics,
-against a flow-pressure coefficient that is almost zero at a small opening: zeta_h = -0.002), and
-through the valve, hold and velocity filter a PD's velocity feedback lags there by more than 180 deg
-at zero delay; the shipped PD is also at |z| = 1.014 at rest (87 Hz) at zero delay, the AFC designed
-with the model at 1.02-1.04. The full certificates are strict xfails: they fail the suite the day a
-gain set or the plant recalibration (issue 14, item 1) makes them pass, so the mark has to go then.
-What holds today is tested plainly: both shipped laws certified at one and two samples of delay.
+On the plant recalibrated to the paper (issue 14, item 1: a 30 Hz spring-centred valve spool, the flow-
+pressure coefficient that sets the 2 mA deadband also damping the oil spring, zeta_h ~0.35) the shipped
+PD is certified at 0, 1 and 2 samples of delay (`hydrotrack tune`: worst |z| 0.983 at 0.02 m/s, 2
+samples, 17 Hz). The shipped AFC gains (designed on the earlier plant) are not: worst |z| 1.0004 at
+0.02 m/s with two samples of delay (20 Hz), 0.995 with one. Their certificates are strict xfails: they fail the suite the day
+the AFC is re-designed on this plant (issue 14, item 3) and passes, so the mark has to go then.
 """
 
 from __future__ import annotations
@@ -25,19 +23,20 @@ from daemon.control.limit_cycle import hold_ripple
 CONFIG = Path(__file__).resolve().parents[3] / "config"
 # raises=AssertionError: only the certificate's own verdict counts as the expected failure; a crash in
 # certify() (a TypeError, a changed signature) fails the suite instead of hiding behind the mark.
-NOT_YET = pytest.mark.xfail(strict=True, raises=AssertionError,
-                            reason="no gain set with K2 >= 0 is certifiable on the present plant "
-                                   "at 0.02 m/s and zero delay (see the module docstring)")
+AFC_NOT_YET = pytest.mark.xfail(strict=True, raises=AssertionError,
+                                reason="the shipped AFC gains predate the recalibrated plant: worst |z| 1.0004 "
+                                       "at 0.02 m/s, 2 samples of delay (see the module docstring)")
+KINDS = [ControllerKind.PD, pytest.param(ControllerKind.AFC, marks=AFC_NOT_YET)]
 
 
-@NOT_YET
 @pytest.mark.parametrize("config", ["hydrotrack.toml", "hardware.example.toml"])
-@pytest.mark.parametrize("kind", [ControllerKind.PD, ControllerKind.AFC])
+@pytest.mark.parametrize("kind", KINDS)
 def test_shipped_gains_are_certified(config, kind):
     cfg = load_config(CONFIG / config)
     failures = []
     for name, axis in cfg.axes.items():
         cert = certify(cfg, name, control_gains(axis, kind, cfg.sample_period_s), with_margins=False)
+        assert {r.delay_samples for r in cert.rows} == {0, 1, 2}
         if not cert.ok:
             w = cert.worst
             failures.append(f"{name}: worst |z| {w.radius:.4f} at {w.velocity_m_per_s:+.2f} m/s, "
@@ -47,10 +46,10 @@ def test_shipped_gains_are_certified(config, kind):
 
 
 @pytest.mark.parametrize("config", ["hydrotrack.toml", "hardware.example.toml"])
-@pytest.mark.parametrize("kind", [ControllerKind.PD, ControllerKind.AFC])
+@pytest.mark.parametrize("kind", KINDS)
 def test_shipped_gains_are_certified_with_one_or_two_samples_of_delay(config, kind):
-    """What does hold today: both shipped laws, at the real-time emulator's delay of one or two
-    samples, at every operating point, and no limit cycle with lap and play removed at 0-2 samples."""
+    """At the real-time emulator's delay of one or two samples, at every operating point, and no limit
+    cycle with lap and play removed at 0-2 samples."""
     cfg = load_config(CONFIG / config)
     for name, axis in cfg.axes.items():
         gains = control_gains(axis, kind, cfg.sample_period_s)

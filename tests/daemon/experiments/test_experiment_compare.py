@@ -1,6 +1,7 @@
 """The paper's experiment on the embedded plant: both controllers stable, figures reproducible."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -72,8 +73,11 @@ def test_json_output_matches_the_metrics(runs, capsys, tmp_path):
 
 
 def test_gain_search_disqualifies_a_limit_cycling_pd(cfg):
-    """The paper's Table II PD rings on this plant (98 Hz resonance); the searched PD settles."""
+    """A PD with K1 = 4e4 mA/m limit-cycles on this plant (through the ~20 Hz mode the 30 Hz valve spool
+    and the oil make) and is disqualified; the paper's Table II PD and the searched PD settle."""
+    ringing = _evaluate((cfg, ControllerKind.PD, "embedded", (), (4.0e4, 2.5, 0.0), 0.25e-3, 0.15))
     paper = _evaluate((cfg, ControllerKind.PD, "embedded", (), (1.0e4, 110.0, 0.0), 0.25e-3, 0.15))
     tuned = _evaluate((cfg, ControllerKind.PD, "embedded", (), (2.0e4, 2.5, 0.0), 0.25e-3, 0.15))
-    assert not paper.settled and paper.hold_ripple_m > 1e-3
+    assert not ringing.settled and ringing.hold_ripple_m > 1e-3 and ringing.score == math.inf
+    assert paper.settled and math.isfinite(paper.score)
     assert tuned.settled and tuned.score < 0.1e-3

@@ -33,6 +33,7 @@ from daemon.experiments import observer_online as ON
 from daemon.experiments import quasistatic as QS
 from daemon.experiments.outputs import summary_path, write_summary
 from daemon.experiments.session import ExperimentAborted, ExperimentRefused
+from plant_emulator.deadband import threshold_current_A
 from plant_emulator.embedded import EmbeddedBackend
 from plant_emulator.friction import steady_state_friction_N
 from plant_emulator.params import load_plant_params
@@ -40,10 +41,13 @@ from plant_emulator.params import load_plant_params
 pytestmark = pytest.mark.timeout(120)
 
 P = load_plant_params()
-I_TH_TRUE_A = (P.valve.lap_fraction + P.valve.hysteresis_fraction) * P.valve.rated_current_A
-# on the falling side the play holds the spool open until the current is the play below the overlap
-I_STOP_TRUE_A = (P.valve.lap_fraction - P.valve.hysteresis_fraction) * P.valve.rated_current_A
 FS_N, FC_N, VISCOUS = P.friction.static_N, P.friction.coulomb_N, P.friction.viscous_N_s_per_m
+PLAY_A = P.valve.hysteresis_fraction * P.valve.rated_current_A
+# the breakaway force against the valve's null pressure gain, per direction (plant_emulator.deadband)
+I_TH_TRUE_A = {s: threshold_current_A(P, FS_N, s) for s in (1, -1)}
+# on the falling side the play holds the spool open until the current is two play widths below the
+# current that holds the (near-static, these speeds are below the Stribeck velocity) friction
+I_STOP_TRUE_A = {s: I_TH_TRUE_A[s] - 2.0 * PLAY_A for s in (1, -1)}
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +67,11 @@ def qs(cfg):
 
 @pytest.fixture(scope="module")
 def offline(cfg):
-    r = OF.run(cfg, _with(cfg, "observer", cycles=3), "embedded", quiet=True)
+    # Coulomb and viscous are fitted above 0.12 m/s, on a wider sinusoid (peak 0.245 m/s): with the plant's
+    # Stribeck velocity of 0.05 m/s the static-friction excess and its slope have not died out at the
+    # config's 0.05 m/s (77 N, -2.4 kN s/m); at 0.12 m/s they have (0.7 N, -30 N s/m)
+    r = OF.run(cfg, _with(cfg, "observer", cycles=3, amplitude_m=0.078, coulomb_min_speed_m_per_s=0.12),
+               "embedded", quiet=True)
     return r, OF.analyse(r)
 
 
@@ -81,8 +89,9 @@ def test_quasistatic_recovers_threshold_current_and_breakaway_per_direction(qs):
     for d in s["directions"]:
         m, tr = d["measured"], d["truth"]
         assert m["moved"], d["direction"]
-        # i_th within 20 % of the valve's opening point, breakaway within 15 % of the LuGre static force
-        assert m["threshold_current_A"] == pytest.approx(I_TH_TRUE_A, rel=0.20), d["direction"]
+        # i_th within 20 % of the breakaway against the pressure gain, breakaway within 15 % of the LuGre
+        # static force
+        assert m["threshold_current_A"] == pytest.approx(I_TH_TRUE_A[d["sign"]], rel=0.20), d["direction"]
         assert m["breakaway_N"] == pytest.approx(FS_N, rel=0.15), d["direction"]
         # and close to what the plant really did in that stroke (same definitions on the true signals)
         assert m["threshold_current_A"] == pytest.approx(tr["threshold_current_A"], rel=0.03)
@@ -91,7 +100,7 @@ def test_quasistatic_recovers_threshold_current_and_breakaway_per_direction(qs):
         # the deadband: nothing moves below the threshold, and the motion stops at a lower current
         # (the valve's play keeps the spool open on the falling side): the current hysteresis of Fig. 7
         assert 0.0 < m["stop_current_A"] < m["threshold_current_A"]
-        assert m["stop_current_A"] == pytest.approx(I_STOP_TRUE_A, rel=0.20)
+        assert m["stop_current_A"] == pytest.approx(I_STOP_TRUE_A[d["sign"]], rel=0.20)
         assert m["stop_current_A"] == pytest.approx(tr["stop_current_A"], rel=0.05)
         # sliding at quasi-static speed: below breakaway, far above Coulomb (these speeds are under the
         # Stribeck velocity), and on the plant's steady-state Stribeck curve at that speed
@@ -99,13 +108,17 @@ def test_quasistatic_recovers_threshold_current_and_breakaway_per_direction(qs):
         assert FC_N < m["sliding_friction_N"] < m["breakaway_N"]
         expect = steady_state_friction_N(v, FC_N, FS_N, P.friction.stribeck_velocity_m_per_s, VISCOUS)
         assert m["sliding_friction_N"] == pytest.approx(expect, rel=0.10)
-        # a hysteresis between the accelerating and decelerating branches, as the truth has it
-        assert m["friction_hysteresis_N"] > 2.0
+        # the hysteresis between the accelerating and decelerating branches, as the truth has it
         assert m["friction_hysteresis_N"] == pytest.approx(tr["friction_hysteresis_N"], rel=0.2, abs=2.0)
+    # ... visible in at least one direction: at these few mm/s the friction sits on the flat top of
+    # the Stribeck curve (Stribeck velocity 0.05 m/s), where the bristle lag makes little hysteresis
+    assert max(d["measured"]["friction_hysteresis_N"] for d in s["directions"]) > 2.0
     # below the threshold nothing moved: over the first half-cycle until i_th the axis stayed at rest
     sig = r.signals
     pre = sig["t"] < s["directions"][0]["measured"]["motion_start_s"]
-    assert np.ptp(sig["x"][pre]) <= 2 * 25e-6
+    # (bar the contacts' pre-sliding and the creep as the force nears breakaway: under half the 0.5 mm of
+    # gross motion; without a spool lap the force, and with it the pre-sliding, grows from 0 mA on)
+    assert np.ptp(sig["x"][pre]) <= 0.5 * s["settings"]["motion_threshold_m"]
     # eq. 34's single i_th is the mean of the two directions
     th = s["threshold_current_by_direction_A"]
     assert s["threshold_current_A"] == pytest.approx(0.5 * (th["positive"] + th["negative"]))
@@ -131,6 +144,22 @@ def test_quasistatic_outputs_csv_plots_and_json(qs, tmp_path):
     js = json.loads((tmp_path / "quasistatic_x_summary.json").read_text())
     assert js["threshold_current_A"] == pytest.approx(s["threshold_current_A"])
     assert js["experiment"] == "quasistatic" and "quasistatic_x.csv" in js["files"]
+
+
+def test_quasistatic_half_cycle_that_only_creeps_is_analysed_not_a_crash():
+    """A half-cycle whose gross motion is a slow creep, never faster than the onset velocity (seen with
+    ``--plant-set friction.static_N=150`` on a 4 % lap plant): the analysis used to index an empty
+    array (IndexError). It reports the motion as a creep, with no threshold, stop or breakaway."""
+    n, dt = 2000, 1e-3
+    t = np.arange(n) * dt
+    cur = 2.5e-3 * np.sin(np.pi * t / (n * dt))
+    v = np.full(n, 1e-4)  # 0.1 mm/s: below the 0.2 mm/s onset velocity throughout
+    x = 0.15 + np.cumsum(v) * dt  # ... yet 0.2 mm in all, beyond a 0.1 mm gross-motion threshold
+    f = np.full(n, 300.0)
+    m = QS._direction(1, 0, n, t, cur, x, v, f, 0.1e-3, 2e-4, dt)
+    assert m["moved"] is False and m["threshold_current_A"] is None
+    assert "creep" in m["note"]
+    assert m["creep_m"] == pytest.approx(x[-1] - x[0], rel=1e-9)
 
 
 def test_quasistatic_guard_stops_the_run_before_the_allowed_excursion_is_left(cfg):
@@ -322,7 +351,8 @@ def test_tune_from_proposes_threshold_current_and_friction_gain(qs, conv, cfg, t
     assert set(prop) == {"x"}  # only the axis that has summaries
     x = prop["x"]
     assert x["threshold_current"]["proposed_mA"] == pytest.approx(qs[1]["threshold_current_A"] * 1e3)
-    assert x["threshold_current"]["proposed_mA"] == pytest.approx(I_TH_TRUE_A * 1e3, rel=0.20)
+    assert x["threshold_current"]["proposed_mA"] == pytest.approx(0.5 * (I_TH_TRUE_A[1] + I_TH_TRUE_A[-1]) * 1e3,
+                                                                  rel=0.20)
     axis = cfg.axes["x"]
     ratio = conv[1]["measured_time_to_fraction_s"] / conv[1]["predicted_time_to_fraction_s"]
     speeds = design_move_speeds(axis, cfg.sample_period_s)

@@ -20,12 +20,14 @@ from daemon.experiments import quasistatic as QS
 from daemon.experiments.session import ExperimentRefused
 from plant_emulator import process as EP
 from plant_emulator.control_channel import request
+from plant_emulator.deadband import threshold_current_A
 from plant_emulator.params import load_plant_params
 
 pytestmark = pytest.mark.timeout(90)
 
 P = load_plant_params()
-I_TH_TRUE_A = (P.valve.lap_fraction + P.valve.hysteresis_fraction) * P.valve.rated_current_A
+# the breakaway force against the valve's null pressure gain, per direction (plant_emulator.deadband)
+I_TH_TRUE_A = {s: threshold_current_A(P, P.friction.static_N, s) for s in (1, -1)}
 
 
 @pytest.fixture(scope="module")
@@ -51,15 +53,17 @@ def test_quasistatic_through_the_emulator_recovers_breakaway_and_threshold(cfg, 
     for d in summ["directions"]:
         m, tr = d["measured"], d["truth"]
         assert m["breakaway_N"] == pytest.approx(P.friction.static_N, rel=0.15), d["direction"]
-        assert m["threshold_current_A"] == pytest.approx(I_TH_TRUE_A, rel=0.20), d["direction"]
+        assert m["threshold_current_A"] == pytest.approx(I_TH_TRUE_A[d["sign"]], rel=0.20), d["direction"]
         assert m["breakaway_N"] == pytest.approx(tr["breakaway_N"], rel=0.03)
         assert m["threshold_current_A"] == pytest.approx(tr["threshold_current_A"], rel=0.03)
 
 
 def test_observer_offline_through_the_emulator_recovers_coulomb_with_rms_error(cfg, started_emulators,
                                                                                tmp_path, capsys):
-    rc = main(["experiment", "observer-offline", "--hal", "emulator", "--set", "cycles=2", "--json", "--quiet",
-               "--out", str(tmp_path)])
+    # fitted above 0.12 m/s on a 78 mm sinusoid: below, the plant's Stribeck tail (0.05 m/s) still adds
+    # to the Coulomb level (test_experiments_friction.py, the ``offline`` fixture)
+    rc = main(["experiment", "observer-offline", "--hal", "emulator", "--set", "cycles=2", "--set", "amplitude_m=0.078",
+               "--set", "coulomb_min_speed_m_per_s=0.12", "--json", "--quiet", "--out", str(tmp_path)])
     assert rc == 0
     assert_gone(started_emulators, 1)
     s = json.loads(capsys.readouterr().out)
