@@ -4,8 +4,9 @@ On the plant recalibrated to the paper (issue 14, item 1: a 30 Hz spring-centred
 pressure coefficient that sets the 2 mA deadband also damping the oil spring, zeta_h ~0.35) the shipped
 PD is certified at 0, 1 and 2 samples of delay (`hydrotrack tune`: worst |z| 0.983 at 0.02 m/s, 2
 samples, 17 Hz). The shipped AFC gains (designed on the earlier plant) are not: worst |z| 1.0004 at
-0.02 m/s with two samples of delay (20 Hz), 0.995 with one. Their certificates are strict xfails: they fail the suite the day
-the AFC is re-designed on this plant (issue 14, item 3) and passes, so the mark has to go then.
+0.02 m/s with two samples of delay (20 Hz), 0.995 with one. Their certificates are strict xfails:
+they fail the suite the day the AFC is re-designed on this plant (issue 14, item 3) and passes, so
+the mark has to go then.
 """
 
 from __future__ import annotations

@@ -84,7 +84,12 @@ def test_operating_point_is_a_steady_motion(plant_params, quiet_params, x, v):
 @pytest.mark.parametrize("x,v", [(0.01, 0.02), (0.15, 0.02), (0.15, 0.1), (0.15, 0.25), (0.29, -0.1), (0.15, -0.1)])
 def test_linear_plant_reproduces_the_nonlinear_small_signal_response(plant_params, quiet_params, x, v):
     """One sample of +0.2 mA on top of the steady current: the filtered head pressure and the
-    position deviations over 40 ms (the 98-148 Hz oil-spring ringing) against the ZOH model."""
+    position deviations over 40 ms (the 98-148 Hz oil-spring mode) against the ZOH model."""
+    _small_signal(plant_params, quiet_params, x, v)
+
+
+def _small_signal(plant_params, quiet_params, x, v):
+    """(nonlinear, linear) deviations of (position, filtered head pressure), checked within 3 %."""
     lp = linearise(plant_params, x, v)
     ad, bd = zoh(lp.a, lp.b, DT)
     n, kick = 40, 2e-4
@@ -110,9 +115,22 @@ def test_linear_plant_reproduces_the_nonlinear_small_signal_response(plant_param
         err = np.max(np.abs(sim[:, j] - lin[:, j])) / np.max(np.abs(lin[:, j]))
         print(f"x {x} v {v}: {('position', 'filtered head pressure')[j]} error {100 * err:.2f} %")
         assert err < 0.03, (j, err)
-    # the ringing is real and the model has it: the filtered pressure changes sign several times
-    dp = lin[:, 1] - np.mean(lin[:, 1])
-    assert np.count_nonzero(np.diff(np.sign(dp)) != 0) >= 6
+    return sim, lin
+
+
+@pytest.mark.parametrize("x,v", [(0.15, 0.1), (0.15, -0.1)])
+def test_linear_plant_reproduces_the_ringing_of_a_leak_free_plant(x, v):
+    """The nominal plant's flow-pressure coefficient damps the oil spring (zeta_h ~0.35); without the
+    leakage paths it rings, and the model has the ringing: the filtered pressure changes sign several
+    times, linear and nonlinear alike."""
+    tight = load_plant_params(None, ["leakage.cross_port_m3_per_s_per_Pa=0", "leakage.valve_null_m3_per_s_per_Pa=0"])
+    quiet = linear_params(tight)
+    quiet = quiet.model_copy(update={"sensors": quiet.sensors.model_copy(
+        update={"pressure_noise_counts": 0.0, "position_resolution_m": 1e-9})})
+    sim, lin = _small_signal(tight, quiet, x, v)
+    for series in (lin[:, 1], sim[:, 1]):
+        dp = series - np.mean(series)
+        assert np.count_nonzero(np.diff(np.sign(dp)) != 0) >= 6
 
 
 def _closed_loop_run(quiet_params, cfg, gains, x0, v0, delay, n, kick_A):
@@ -152,9 +170,9 @@ def _dominant(lm):
 
 
 @pytest.mark.parametrize("k1_mA,k2_mA,v0,delay", [
-    (1e4, 2.5, 0.1, 0),    # the shipped PD in lockstep at speed: decays, slowly (|z| ~ 0.986)
+    (1e4, 2.5, 0.1, 2),    # the shipped PD at speed, two samples of delay: decays, slowly (|z| ~ 0.976)
     (1e4, 2.5, 0.02, 1),   # one sample of delay, near the Stribeck region
-    (2e4, 2.5, 0.02, 1),   # the tune-pd optimum: grows (|z| ~ 1.05)
+    (3e4, 2.5, 0.02, 1),   # grows (|z| ~ 1.024)
 ])
 def test_closed_loop_model_predicts_the_simulated_rate_and_frequency(cfg, plant_params, quiet_params,
                                                                      k1_mA, k2_mA, v0, delay):
@@ -202,29 +220,36 @@ def test_margins_of_a_known_loop():
     assert max(abs(lm.poles())) < 1.0
 
 
-def test_certificate_rejects_the_tune_pd_optimum_and_the_searched_afc(cfg):
+def test_certificate_rejects_unstable_gains(cfg):
     axis = cfg.axes["x"]
-    pd_opt = replace(control_gains(axis, ControllerKind.PD, DT), k1_A_per_m=20.0)
-    # the tune-afc gains the config shipped before the certificate existed
+    # K1 = 4e4: the ~25 Hz mode of the 30 Hz valve spool and the oil grows, and limit-cycles at rest
+    pd_stiff = replace(control_gains(axis, ControllerKind.PD, DT), k1_A_per_m=40.0)
+    cert = certify(cfg, "x", pd_stiff, with_margins=False)
+    assert not cert.linear_ok and cert.worst.radius > 1.02
+    assert not cert.ripple.settled and cert.ripple.position_pp_m > 1e-3  # lap and play removed: mm
+    assert not cert.ok
+    # the tune-afc gains the config shipped before the certificate existed: linearly unstable here too
     afc = replace(control_gains(axis, ControllerKind.AFC, DT), k1_A_per_m=20.0, k2_A_per_m_per_s=0.020,
                   k3_A_per_m_per_s2=0.1189e-3)
-    for g in (pd_opt, afc):
-        cert = certify(cfg, "x", g, with_margins=False)
-        assert not cert.linear_ok and cert.worst.radius > 1.02
-        assert not cert.ripple.settled and cert.ripple.position_pp_m > 1e-3  # lap and play removed: mm
-        assert not cert.ok
+    cert = certify(cfg, "x", afc, with_margins=False)
+    assert not cert.linear_ok and cert.worst.radius > 1.0 and not cert.ok
+
+
+# An overlapped valve (lap 4 %, play 2 %: the plant before the recalibration of issue 14; the nominal
+# valve is critical-centre now)
+LAPPED_VALVE = ["valve.lap_fraction=0.04", "valve.hysteresis_fraction=0.02"]
 
 
 def test_lap_and_play_hide_the_limit_cycle(cfg):
-    """The same unstable gains settle with the valve's deadband in place: why the certificate
-    removes it."""
-    pd_opt = replace(control_gains(cfg.axes["x"], ControllerKind.PD, DT), k1_A_per_m=20.0)
-    with_deadband = hold_ripple(cfg, "x", pd_opt, remove_deadband=False)
-    without = hold_ripple(cfg, "x", pd_opt)
-    print(f"K1 = 2e4 hold: {with_deadband.position_pp_m * 1e3:.3f} mm p-p with lap and play, "
+    """Gains that limit-cycle settle with an overlapped valve's deadband in place: why the certificate
+    removes it. (K2 = 500 mA/(m/s) on the lapped valve: at 600 the deadband no longer hides it.)"""
+    pd = replace(control_gains(cfg.axes["x"], ControllerKind.PD, DT), k2_A_per_m_per_s=0.5)
+    with_deadband = hold_ripple(cfg, "x", pd, LAPPED_VALVE, remove_deadband=False)
+    without = hold_ripple(cfg, "x", pd, LAPPED_VALVE)
+    print(f"K2 = 500 hold: {with_deadband.position_pp_m * 1e3:.3f} mm p-p with lap and play, "
           f"{without.position_pp_m * 1e3:.3f} mm without")
-    assert without.position_pp_m > 1e-3 and not without.settled
-    assert with_deadband.position_pp_m < without.position_pp_m / 10
+    assert without.position_pp_m > 0.5e-3 and not without.settled
+    assert with_deadband.settled and with_deadband.position_pp_m < without.position_pp_m / 10
 
 
 def test_gain_search_rejects_an_uncertified_candidate_unsimulated(cfg):
