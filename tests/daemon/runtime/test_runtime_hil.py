@@ -148,7 +148,12 @@ def test_moves_both_axes_and_speaks_the_notify_protocol(rig):
     ("open_circuit", {"which": "rod"}, "pressure_range", 0.010),
     ("loss", {"fraction": 1.0}, "sensor_stale", 0.030),
     ("supply_loss", {"pressure_Pa": 0.0}, ("pressure_range", "following_error"), 0.350),
-    ("valve_stuck", {"current_A": 0.003}, ("following_error", "valve_saturated"), 0.500),
+    # A valve stuck at 3 mA: on the plant calibrated to the paper (Kv 8.2 (m/s)/A, a 2 mA deadband)
+    # the axis creeps at ~9 mm/s, so the 5 mm following-error window takes ~0.6 s to leave (0.42 s on
+    # the earlier, 1.5 x faster plant): the bound follows the drift, not the detector. At 6 mA the axis
+    # runs away at ~35 mm/s and the same detectors must fire within 0.35 s.
+    ("valve_stuck", {"current_A": 0.003}, ("following_error", "valve_saturated"), 0.800),
+    ("valve_stuck", {"current_A": 0.006}, ("following_error", "valve_saturated"), 0.350),
 ])
 def test_each_injected_fault_gives_fault_and_safe_output_within_its_bound(rig, kind, args, code, bound_s):
     emu, d, notify = rig
