@@ -163,7 +163,7 @@ def _flat_s(sig: np.ndarray, centre: float, band_m: float = 50e-6) -> list[float
     for k in range(1, len(sig) - 1):
         is_peak = sig[k] >= sig[k - 1] and sig[k] > sig[k + 1]
         is_trough = sig[k] <= sig[k - 1] and sig[k] < sig[k + 1]
-        if not (is_peak or is_trough) or abs(sig[k] - centre) < 0.5 * np.ptp(sig) * 0.75:
+        if not (is_peak or is_trough) or abs(sig[k] - centre) < 0.375 * np.ptp(sig):  # not a wiggle mid-way
             continue
         a, b = k, k
         while a > 0 and abs(sig[a] - sig[k]) < band_m:
