@@ -94,7 +94,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         for item in setup_helper_threads(cfg.loop.helper_priority).items:
             (log.info if item.granted or not item.requested else log.warning)(
                 "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
-    daemon = Daemon(cfg, source=source)
+    from daemon.runtime.face import new_base_name
+    from daemon.runtime.shm_telemetry import SharedTelemetryRing
+
+    face_base = new_base_name()
+    # The tick writes its telemetry rows straight into shared memory, where the companion reads them.
+    daemon = Daemon(cfg, source=source, telemetry=lambda axes: SharedTelemetryRing(
+        f"{face_base}-tel", axes, cfg.loop.telemetry_rows, create=True))
+
     sock_path = Path(args.socket) if args.socket else default_socket_path(cfg)
     # One daemon per machine name, HAL endpoint and control socket: locked once the backend is built
     # and before it opens (Daemon.open's before_open) or the socket is bound, so a refused second
@@ -116,7 +123,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, notifier, log,
                 take_lock: Callable, lock_dir: Path) -> int:
-    from daemon.runtime.control_socket import ControlServer
     from daemon.runtime.daemon import DaemonError
     from daemon.runtime.instance_lock import InstanceLockError
     from daemon.runtime.recorder import CsvRecorder
@@ -134,32 +140,19 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
         notifier.status(f"start-up failed: {err}")
         return FAILED
     sup = Supervisor(daemon, notifier, log)
-    server = runner = zsvc = None
+    runner = face = None
     recorder: CsvRecorder | McapRecorder | None = None
     try:
-        if cfg.zenoh.enabled:
-            # After open() (the telemetry ring exists), before start_loop() (the network threads
-            # must exist before the loop thread takes its SCHED_FIFO priority).
-            from daemon.net.service import ZenohService
-            from daemon.net.session import NetError
-
-            try:
-                zsvc = ZenohService(daemon, cfg).start()
-            except NetError as err:
-                log.error("start-up failed: zenoh", error=str(err))
-                notifier.status(f"start-up failed: zenoh: {err}")
-                return FAILED
-            log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen), connect=list(cfg.zenoh.connect),
-                     config_file=cfg.zenoh.config_file, prefix=f"hydrotrack/{cfg.machine}")
-        server = ControlServer(sock_path, daemon, cfg, log)
-        try:
-            server.start()
-        except OSError as err:
-            log.error("start-up failed: control socket", path=str(sock_path), error=str(err))
-            notifier.status(f"start-up failed: control socket {sock_path}: {err}")
-            server = None
+        # The network face (Zenoh, the control socket) runs in the companion process, which reaches
+        # the loop only through shared memory (daemon/runtime/face.py); started before the loop so
+        # READY means both are up. It must be up before start_loop(): a first companion that cannot
+        # start (Zenoh refused, the socket served by another process) fails the start as before.
+        face = _start_face(cfg, daemon, sock_path, log, args.log_level or cfg.logging.level, args.journal_prefix)
+        if not face.wait_first(face.ready_timeout_s):
+            reason = face.first_failure or f"not ready within {face.ready_timeout_s:g} s"
+            log.error("start-up failed: network face", error=reason)
+            notifier.status(f"start-up failed: network face: {reason}")
             return FAILED
-        log.info("control socket", path=str(sock_path))
         if args.record:
             if args.record.suffix.lower() == ".mcap":
                 from daemon.recording.mcap_out import McapRecorder
@@ -190,14 +183,33 @@ def _run_locked(args: argparse.Namespace, cfg, daemon, sock_path: Path, steps, n
     finally:
         if runner is not None:
             runner.close()
-        if zsvc is not None:
-            zsvc.close()
+        if face is not None:
+            face.close()
         daemon.close()
         if recorder is not None:
             recorder.close()
-        if server is not None:
-            server.close()
+        if daemon.loop is not None:
+            close_ring = getattr(daemon.loop.telemetry, "close", None)
+            if close_ring is not None:
+                close_ring()  # the shared segment: unlinked once nothing reads it
         notifier.close()
+
+
+def _start_face(cfg: DaemonConfig, daemon, sock_path: Path, log, log_level: str, journal_prefix: str):
+    """Spawn and supervise the companion (``python -m daemon.companion``) over the daemon's segments."""
+    from daemon.runtime.face import FaceLink, companion_argv
+
+    journal = {"auto": None, "on": True, "off": False}[journal_prefix]
+    ring = daemon.loop.telemetry
+
+    def argv(names, fd):
+        return companion_argv(names, fd, str(sock_path), log_level, cfg.logging.json_lines, journal)
+
+    face = FaceLink(daemon, ring.name.removesuffix("-tel"), ring.name, argv, cfg.model_dump_json().encode(), log,
+                    telemetry=ring)
+    daemon.face = face
+    daemon.add_event_listener(face.on_event)
+    return face.start()
 
 
 def _log_anchor(daemon, log, wait_s: float = 0.5) -> None:

@@ -52,8 +52,13 @@ class DaemonError(RuntimeError):
 class Daemon:
     """``RuntimeHandle`` over a ``ControlLoop``; see the module docstring."""
 
-    def __init__(self, cfg: DaemonConfig, backend: HalBackend | None = None, *, source: str = "") -> None:
+    def __init__(self, cfg: DaemonConfig, backend: HalBackend | None = None, *, source: str = "",
+                 telemetry: Callable[[tuple[str, ...]], Any] | None = None) -> None:
+        """``telemetry(axes)``: builds the loop's telemetry ring (``hydrotrack run``: one in shared
+        memory, ``daemon/runtime/shm_telemetry.py``); None: the in-process ``TelemetryRing``."""
         self.cfg = cfg
+        self._telemetry_factory = telemetry
+        self.face: Any = None  # hydrotrack run: the companion's FaceLink (daemon/runtime/face.py)
         self.source = source
         self.machine = cfg.machine
         self.axes = tuple(cfg.axes)
@@ -107,7 +112,8 @@ class Daemon:
         self.lockstep = bool(b.lockstep)
         clock = (LockstepClock(cfg.sample_period_s) if self.lockstep
                  else RealTimeClock(cfg.sample_period_s, cfg.loop.busy_wait_s))
-        self.loop = ControlLoop(cfg, b, clock)
+        ring = self._telemetry_factory(tuple(b.axes)) if self._telemetry_factory is not None else None
+        self.loop = ControlLoop(cfg, b, clock, telemetry=ring)
         self.planner = Planner(self.loop)
 
     def start_loop(self, until_s: float = float("inf")) -> None:
@@ -407,6 +413,8 @@ class Daemon:
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
                                                      if loop.backend.counters else {})},
             "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
+            # hydrotrack run: the companion process that serves Zenoh and the control socket
+            **({"face": self.face.status()} if self.face is not None else {}),
         }
 
     def add_event_listener(self, callback: Callable[[Event], None]) -> None:

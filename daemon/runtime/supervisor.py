@@ -116,7 +116,9 @@ class Supervisor:
         st = self.d.status()
         axes = ", ".join(f"{n} {a['state']}" for n, a in st["axes"].items())
         faults = "; ".join(f"{f['axis']}: {f['code']}" for f in st["faults"]) or "none"
-        return f"{st['state']}: {axes}; faults: {faults}"
+        face = st.get("face")
+        lost = "; network face lost" if face is not None and face["state"] == "lost" else ""
+        return f"{st['state']}: {axes}; faults: {faults}{lost}"
 
     def _watchdog(self, now: float) -> None:
         interval = self.notifier.watchdog_interval_s()
@@ -174,7 +176,8 @@ class Supervisor:
                         self.log.error("start-up failed", axis=f["axis"], code=f["code"], message=f["message"])
                     self.notifier.status("start-up failed: " + self.status_line())
                     return 1
-                if AxisState.INIT not in states:
+                face = d.face
+                if AxisState.INIT not in states and (face is None or face.up):  # READY: loop and face
                     self.ready = True
                     self.notifier.ready(self.status_line())
                     self.log.info("ready", status=self.status_line(), t_s=round(loop.t_s, 4))
@@ -201,6 +204,8 @@ class Supervisor:
     def _stop(self) -> int:
         d = self.d
         self.notifier.stopping()
+        if d.face is not None:
+            d.face.respawn = False  # a face lost during the stop stays lost
         self.log.info("stopping", reason=self.stop_reason, status=self.status_line())
         at_rest = d.controlled_stop(d.cfg.loop.stop_timeout_s)
         d.stop_loop()

@@ -28,7 +28,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("config", ("daemon.config", "daemon.net.config")),  # the config and the sections it composes
     ("control", ("daemon.control",)),
     ("runtime", ("daemon.runtime",)),
-    ("net", ("daemon.net",)),
+    ("net", ("daemon.net", "daemon.companion")),  # the network face and the process it runs in
     ("recording", ("daemon.recording",)),
     ("tools", ("daemon.experiments", "daemon.viz", "daemon.tune_report", "daemon.tune_plots", "daemon.demo",
                "daemon.install_service")),
@@ -161,7 +161,8 @@ def test_every_module_is_on_a_floor_and_the_graph_is_real():
         unit_of(m)
     # the parser sees the imports that matter (a guard against a test that checks an empty graph)
     assert "daemon.runtime.targets" in edges["daemon.runtime.control_socket"]
-    assert {"daemon.net.service", "daemon.runtime.daemon"} <= edges["daemon.app"]  # function-local ones
+    assert {"daemon.runtime.face", "daemon.runtime.daemon"} <= edges["daemon.app"]  # function-local ones
+    assert "daemon.net.service" in edges["daemon.companion.main"]  # the network face runs in the companion
     assert "hal" in edges["daemon.runtime.loop"]
 
 

@@ -1,0 +1,122 @@
+"""The companion's life: attach to the daemon's shared memory, serve Zenoh and the control socket,
+say ``ready``, and end when the daemon does.
+
+Command line (built by ``daemon.runtime.face.companion_argv``, never typed by a person): the
+socketpair's fd, the segment names, the control socket path, the log settings. The config comes
+on stdin as the daemon validated it (JSON), so both processes run on the same values even if the
+file changed in between.
+
+It dies with the daemon: ``PR_SET_PDEATHSIG`` (SIGKILL when the daemon's thread that spawned it
+ends, a kill -9 included) and end of file on the socketpair (a clean stop). SIGINT is ignored (a
+Ctrl-C at a terminal reaches the whole process group; the daemon stops us after its controlled
+stop); SIGTERM ends it cleanly (the daemon respawns it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import ctypes.util
+import os
+import signal
+import socket
+import sys
+import threading
+from pathlib import Path
+
+from daemon.config import DaemonConfig
+from daemon.exit_codes import FAILED, USAGE
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int) -> bool:
+    """SIGKILL us when the daemon goes; False if it is already gone."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # not Linux: the socketpair's end of file still ends us
+    return os.getppid() == parent_pid
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m daemon.companion",
+                                description="hydrotrack's network face (spawned by `hydrotrack run`)")
+    p.add_argument("--fd", type=int, required=True)
+    p.add_argument("--parent-pid", type=int, required=True)
+    p.add_argument("--socket", required=True)
+    for key in ("tel", "req", "rep", "ev"):
+        p.add_argument(f"--{key}", required=True)
+    p.add_argument("--log-level", default="info")
+    p.add_argument("--json-lines", dest="json_lines", action="store_true", default=None)
+    p.add_argument("--no-json-lines", dest="json_lines", action="store_false")
+    p.add_argument("--journal", choices=("auto", "on", "off"), default="auto")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    if not _die_with_parent(args.parent_pid):
+        return FAILED
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from daemon.systemd.logging import configure_logging, get_logger
+
+    configure_logging(args.log_level, args.json_lines, journal={"auto": None, "on": True, "off": False}[args.journal])
+    log = get_logger("hydrotrack.face")
+    try:
+        cfg = DaemonConfig.model_validate_json(sys.stdin.buffer.read())
+    except ValueError as err:
+        log.error("network face: the config from the daemon is not valid", error=str(err))
+        return USAGE
+    sock = socket.socket(fileno=args.fd)
+    names = {k: getattr(args, k) for k in ("tel", "req", "rep", "ev")}
+    from daemon.companion.handle import ShmHandle
+    from daemon.runtime.shm import ShmLayoutError
+
+    try:
+        handle = ShmHandle(cfg.machine, tuple(cfg.axes), names, sock, cfg.loop.telemetry_rows).start()
+    except (ShmLayoutError, FileNotFoundError) as err:
+        log.error("start-up failed: shared memory", error=str(err))
+        return FAILED
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    return _serve(cfg, handle, Path(args.socket), log, stop)
+
+
+def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Event) -> int:
+    from daemon.runtime.control_socket import ControlServer
+
+    zsvc = server = None
+    try:
+        if cfg.zenoh.enabled:
+            from daemon.net.service import ZenohService
+            from daemon.net.session import NetError
+
+            try:
+                zsvc = ZenohService(handle, cfg).start()
+            except NetError as err:
+                log.error("start-up failed: zenoh", error=str(err))
+                handle.notify("failed", error=f"zenoh: {err}")
+                return FAILED
+            log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen), connect=list(cfg.zenoh.connect),
+                     config_file=cfg.zenoh.config_file, prefix=f"hydrotrack/{cfg.machine}")
+        srv = ControlServer(sock_path, handle, cfg, log)
+        try:
+            srv.start()
+        except OSError as err:
+            log.error("start-up failed: control socket", path=str(sock_path), error=str(err))
+            handle.notify("failed", error=f"control socket {sock_path}: {err}")
+            return FAILED
+        server = srv
+        log.info("control socket", path=str(sock_path))
+        handle.notify("ready", zenoh=cfg.zenoh.enabled, control_socket=str(sock_path), pid=os.getpid())
+        while not stop.is_set() and not handle.parent_gone.is_set():
+            stop.wait(0.1)
+        return 0
+    finally:
+        if zsvc is not None:
+            zsvc.close()
+        if server is not None:
+            server.close()
+        handle.close()
