@@ -28,8 +28,10 @@ stores to be release/acquire atomics (a few lines of C), see docs/architecture.m
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import sys
+from collections.abc import Iterator
 from multiprocessing import resource_tracker, shared_memory
 
 MAGIC = 0x314D485344594848  # b"HHYDSHM1" little-endian: "this is a hydrotrack segment"
@@ -52,12 +54,26 @@ def open_segment(name: str, size: int = 0, create: bool = False) -> shared_memor
     crash of the daemon systemd's ``RemoveIPC=yes`` removes them."""
     if sys.version_info >= (3, 13):
         return shared_memory.SharedMemory(name, create=create, size=size, track=False)  # type: ignore[call-arg,unused-ignore]
-    saved = resource_tracker.register
-    resource_tracker.register = lambda *_a, **_k: None
-    try:
+    with _untracked():
         return shared_memory.SharedMemory(name, create=create, size=size)
+
+
+def unlink_segment(seg: shared_memory.SharedMemory) -> None:
+    with _untracked():  # it was never registered: unregistering would make the tracker complain
+        seg.unlink()
+
+
+@contextlib.contextmanager
+def _untracked() -> Iterator[None]:
+    if sys.version_info >= (3, 13):
+        yield
+        return
+    saved = resource_tracker.register, resource_tracker.unregister
+    resource_tracker.register = resource_tracker.unregister = lambda *_a, **_k: None
+    try:
+        yield
     finally:
-        resource_tracker.register = saved
+        resource_tracker.register, resource_tracker.unregister = saved
 
 
 def check_header(name: str, words, kind: int, size: int, min_size: int) -> None:
@@ -113,7 +129,7 @@ class _Segment:
         if self.owner:
             self.owner = False
             try:
-                self.shm.unlink()
+                unlink_segment(self.shm)
             except FileNotFoundError:
                 pass
 
@@ -234,11 +250,7 @@ class MessageRing:
             lost, cursor = oldest - cursor, oldest
         if max_items is not None:
             end = min(end, cursor + max_items)
-        out = []
-        for r in range(cursor, end):
-            off = 8 * _R_WORDS + (r % cap) * self.slot_bytes
-            n = min(max(_LEN.unpack_from(seg.buf, off)[0], 0), self.max_message_bytes)
-            out.append(bytes(seg.buf[off + 8: off + 8 + n]))
+        out = [self._copy(r) for r in range(cursor, end)]
         # The writer may have lapped us while we copied: item r is intact only if r > written - cap.
         valid_from = int(w[_R_WRITTEN]) - cap + 1
         if valid_from > cursor:
@@ -248,6 +260,13 @@ class MessageRing:
             cursor += drop
         self.lost += lost
         return out, max(end, cursor), lost
+
+    def _copy(self, r: int) -> bytes:
+        """Item ``r``'s bytes as they are now (possibly being overwritten: ``read`` validates)."""
+        buf = self._seg.buf
+        off = 8 * _R_WORDS + (r % self.slots) * self.slot_bytes
+        n = min(max(_LEN.unpack_from(buf, off)[0], 0), self.max_message_bytes)
+        return bytes(buf[off + 8: off + 8 + n])
 
     def close(self) -> None:
         self._seg.close()

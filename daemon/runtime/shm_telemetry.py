@@ -56,12 +56,13 @@ class SharedTelemetryRing:
         if create:
             w[_ROW_LEN], w[_CAP], w[_CRC], w[_TRACKED] = self.row_len, int(capacity_rows), crc, -1
         elif w[_ROW_LEN] != self.row_len or w[_CRC] != crc:
+            why = (f"shared memory {name}: telemetry rows of {w[_ROW_LEN]} columns (CRC {w[_CRC]:#x}), this "
+                   f"program's pin table has {self.row_len} (CRC {crc:#x}) for axes {self.axes}")
             seg.close()
-            raise ShmLayoutError(f"shared memory {name}: telemetry rows of {w[_ROW_LEN]} columns (CRC {w[_CRC]:#x}), "
-                                 f"this program's pin table has {self.row_len} (CRC {crc:#x}) for axes {self.axes}")
+            raise ShmLayoutError(why)
         self.capacity = int(w[_CAP])
         if seg.shm.size < 8 * _WORDS + 8 * self.row_len * self.capacity:
-            seg.close()
+            self._seg.close()
             raise ShmLayoutError(f"shared memory {name}: {seg.shm.size} bytes, less than its header says")
         self._buf = seg.buf[8 * _WORDS: 8 * _WORDS + 8 * self.row_len * self.capacity].cast("d")
         self._readers: dict[str, int] = {}  # in-process lossless readers (a recorder), as TelemetryRing
@@ -140,7 +141,8 @@ class SharedTelemetryRing:
         n = end - cursor
         if n <= 0:
             return np.empty((0, self.row_len)), cursor, lost
-        flat = np.frombuffer(self._buf, dtype=np.float64)  # type: ignore[arg-type]  # a float64 view is a buffer.reshape(self.capacity, self.row_len)
+        data = np.frombuffer(self._buf, dtype=np.float64)  # type: ignore[arg-type]  # a float64 view is a buffer
+        flat = data.reshape(self.capacity, self.row_len)
         i0, i1 = cursor % self.capacity, end % self.capacity
         rows = flat[i0:i1].copy() if i0 < i1 else np.concatenate((flat[i0:], flat[:i1]))
         # The writer may have lapped us while we copied: drop the rows it may have overwritten.
