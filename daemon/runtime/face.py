@@ -150,6 +150,7 @@ class FaceLink:
         self._ready = threading.Event()
         self._ended = threading.Event()  # the first companion ended before it was ready
         self._thread: threading.Thread | None = None
+        self._close_timeout_s = 3.0
         self._ev_lock = threading.Lock()  # event producers: the supervisor thread only, but cheap insurance
 
     # -- the handle's view ---------------------------------------------------------------------------
@@ -201,11 +202,16 @@ class FaceLink:
         return self._ready.is_set()
 
     def close(self, timeout_s: float = 3.0) -> None:
-        """Tell the companion to go (end of file on its socket), wait, then kill; free the segments."""
+        """Tell the companion to go (end of file on its socket), wait, then kill; free the segments.
+
+        The face thread does it: the companion's ``PR_SET_PDEATHSIG`` fires when the *thread* that
+        spawned it ends, so that thread must outlive the companion's own clean-up (its socket file)."""
+        self._close_timeout_s = timeout_s
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(2.0)
-        self._end_companion(timeout_s)
+            self._thread.join(timeout_s + 7.0)
+        else:
+            self._end_companion(timeout_s)
         self.state = "stopped"
 
     def _end_companion(self, timeout_s: float) -> None:
@@ -226,35 +232,43 @@ class FaceLink:
     # -- the thread ----------------------------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.is_set():
-            now = time.monotonic()
-            if self._proc is None:
-                if self.respawn and now >= self._next_spawn:
-                    self._spawn()
-                else:
-                    self._stop.wait(min(self._next_spawn - now, 0.05))
-                continue
-            sock = self._sock
-            assert sock is not None
             try:
-                readable, _, _ = select.select([sock], [], [], 0.05)
-            except (OSError, ValueError):
-                readable = []
-            eof = False
-            if readable:
-                try:
-                    eof = not sock.recv(4096)
-                except OSError:
-                    eof = True
-            self._serve()
-            rc = self._proc.poll()
-            if eof or rc is not None:
-                self._lost(rc)
-            elif self.state == "starting" and now > self._ready_deadline:
-                self.log.error("network face did not become ready; killing it", pid=self._proc.pid,
-                               timeout_s=self.ready_timeout_s)
-                self._proc.kill()
-            elif self.state == "up" and self.up_since_mono_s is not None and now - self.up_since_mono_s > STABLE_S:
-                self._backoff_s = BACKOFF_FIRST_S
+                self._step()
+            except Exception:  # the face thread must outlive a bug: the companion dies with it
+                self.log.exception("network face thread error")
+                self._stop.wait(0.1)
+        self._end_companion(self._close_timeout_s)
+
+    def _step(self) -> None:
+        now = time.monotonic()
+        if self._proc is None:
+            if self.respawn and now >= self._next_spawn:
+                self._spawn()
+            else:
+                self._stop.wait(min(max(self._next_spawn - now, 0.0), 0.05) if self.respawn else 0.05)
+            return
+        sock = self._sock
+        assert sock is not None
+        try:
+            readable, _, _ = select.select([sock], [], [], 0.05)
+        except (OSError, ValueError):
+            readable = []
+        eof = False
+        if readable:
+            try:
+                eof = not sock.recv(4096)
+            except OSError:
+                eof = True
+        self._serve()
+        rc = self._proc.poll()
+        if eof or rc is not None:
+            self._lost(rc)
+        elif self.state == "starting" and now > self._ready_deadline:
+            self.log.error("network face did not become ready; killing it", pid=self._proc.pid,
+                           timeout_s=self.ready_timeout_s)
+            self._proc.kill()
+        elif self.state == "up" and self.up_since_mono_s is not None and now - self.up_since_mono_s > STABLE_S:
+            self._backoff_s = BACKOFF_FIRST_S
 
     def _spawn(self) -> None:
         self.generation += 1

@@ -1,0 +1,137 @@
+"""Killing the companion (the network face's process) does not disturb the loop.
+
+Hardware in the loop on loopback: the real-time emulator, ``hydrotrack run`` with Zenoh on a
+test-chosen 127.0.0.1 port and a stand-in for systemd's notify socket. The companion is killed
+with SIGKILL twice: while both axes hold, and in the middle of a move. Each time: no fault on any
+axis, the daemon says the face is lost (log, systemd STATUS) and keeps feeding the watchdog
+(the loop's progress), the face comes back (respawned), ``status`` over the respawned control
+socket tells the loss, and targets over Zenoh work again. A move in progress finishes.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import threading
+import time
+
+import pytest
+
+from daemon.config import default_config_path, load_config
+from daemon.demo.run import free_tcp_port
+from daemon.net.client import DaemonClient
+from daemon.runtime.process import daemon_process
+from plant_emulator.process import emulator_process
+
+pytestmark = pytest.mark.timeout(180)
+
+
+class NotifySocket:
+    """systemd's notify socket, as the daemon sees it: collects the datagrams (CLOCK_MONOTONIC, text)."""
+
+    def __init__(self, path) -> None:
+        self.path = str(path)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(self.path)
+        self.sock.settimeout(0.1)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = False
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except (TimeoutError, OSError):
+                continue
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def times(self, key: str, contains: str = "") -> list[float]:
+        return [t for t, m in list(self.messages)
+                if any(line.startswith(key + "=") and contains in line for line in m.split("\n"))]
+
+    def close(self) -> None:
+        self._stop = True
+        self._t.join(1)
+        self.sock.close()
+
+
+def _send_until_answered(c: DaemonClient, target: dict, timeout_s: float = 20.0) -> dict:
+    """The client's Zenoh session finds the respawned companion on its own; until then no reply."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return c.send_target(target, timeout_s=2.0)
+        except Exception:  # no reply yet (the face is still coming back)
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def _kill_face_and_wait_back(d, notify: NotifySocket) -> dict:
+    st = d.request("status")
+    old = st["face"]
+    start = len(d.logs)
+    t_kill = time.monotonic()
+    os.kill(old["pid"], signal.SIGKILL)
+    lost = d.wait_log("network face lost", 5.0, start=start)
+    assert lost["how"] == "killed by signal 9" and lost["pid"] == old["pid"]
+    d.wait_log("network face back", 30.0, start=start)
+    t_back = time.monotonic()
+    # systemd heard of it, and the watchdog went on being fed by the loop meanwhile
+    assert [t for t in notify.times("STATUS", "network face lost") if t_kill <= t <= t_back]
+    pings = [t for t in notify.times("WATCHDOG") if t_kill - 1.0 <= t <= t_back]
+    pings.append(t_back)
+    gaps = [b - a for a, b in zip(pings, pings[1:], strict=False)]
+    assert gaps and max(gaps) < 1.0, f"the watchdog (1 s) went unfed for {max(gaps, default=0):.3f} s"
+    st = d.request("status")  # the respawned companion serves the control socket again
+    face = st["face"]
+    assert face["state"] == "up" and face["pid"] != old["pid"]
+    assert face["lost_total"] == old["lost_total"] + 1 and face["restarts"] == old["restarts"] + 1
+    assert face["last_loss"]["how"] == "killed by signal 9" and face["last_loss"]["was"] == "up"
+    assert not [o for o in d.logs[start:] if o.get("event") == "fault"], "a fault while the face was gone"
+    return st
+
+
+def test_killing_the_companion_leaves_the_axes_alone_and_it_comes_back(tmp_path):
+    notify = NotifySocket(tmp_path / "notify.sock")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    sets = ["--set", "zenoh.enabled=true", "--set", f'zenoh.listen=["{ep}"]']
+    try:
+        with emulator_process(["x", "y"], seed=6, lockstep=False, watchdog_ms=100.0) as emu:
+            sets += ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}"]
+            env = {"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "1000000"}
+            with daemon_process(default_config_path(), tmp_path / "ctl.sock", extra=sets, env=env) as d:
+                assert notify.times("READY")  # both up: the loop's axes and the face
+                with DaemonClient(load_config(), connect=[ep], timeout_s=3.0) as c:
+                    assert c.alive(10.0)
+                    assert c.command("enable")["ok"]
+                    assert c.send_target({"id": "hold-1", "x_m": 0.16, "y_m": 0.14})["accepted"]
+                    d.wait_log("in_position", 5.0, lambda o: o.get("target_id") == "hold-1")
+
+                    # 1. Both axes holding.
+                    st = _kill_face_and_wait_back(d, notify)
+                    assert {a: s["state"] for a, s in st["axes"].items()} == {"x": "ENABLED", "y": "ENABLED"}
+                    assert abs(st["axes"]["x"]["position_m"] - 0.16) < 5e-4
+                    assert abs(st["axes"]["y"]["position_m"] - 0.14) < 5e-4
+                    assert st["faults"] == []
+                    reply = _send_until_answered(c, {"id": "after-1", "x_m": 0.12, "y_m": 0.15})
+                    assert reply["accepted"], reply
+                    d.wait_log("in_position", 5.0, lambda o: o.get("target_id") == "after-1")
+
+                    # 2. In the middle of a move: it finishes its planned trajectory.
+                    assert c.send_target({"id": "moving-1", "x_m": 0.17, "y_m": 0.13, "move_time_s": 2.0})["accepted"]
+                    time.sleep(0.3)
+                    st = _kill_face_and_wait_back(d, notify)
+                    d.wait_log("in_position", 5.0, lambda o: o.get("target_id") == "moving-1")
+                    st = d.request("status")
+                    assert abs(st["axes"]["x"]["position_m"] - 0.17) < 5e-4 and st["faults"] == []
+                    reply = _send_until_answered(c, {"id": "after-2", "x_m": 0.15, "y_m": 0.15})
+                    assert reply["accepted"], reply
+                    d.wait_log("in_position", 5.0, lambda o: o.get("target_id") == "after-2")
+                assert d.stop() == 0
+                assert not d.events("fault")
+    finally:
+        notify.close()
