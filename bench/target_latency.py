@@ -97,6 +97,6 @@ def target_latency(opts: BenchOptions, rate_hz: float = 50.0, flood_hz: float = 
             figs = (f"p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.2f} ms, p99 beyond the "
                     f"margin {r['beyond_margin_p99_ms']:.2f} ms" if r["applied"] else "none applied")
             print(f"target put -> first tick, {phase}: {r['applied']}/{r['sent']} applied; {figs}", flush=True)
-        print(f"flooder {out['flooder']}; margin {out['target_apply_margin_ms']:.1f} ms; loop: {out['overruns']} overruns "
-              f"in {out['ticks']} ticks, wake p99 {out['wake_p99_us']} us; faults {out['faults']}", flush=True)
+        print(f"flooder {out['flooder']}; margin {out['target_apply_margin_ms']:.1f} ms; loop: {out['overruns']} "
+              f"overruns in {out['ticks']} ticks, wake p99 {out['wake_p99_us']} us; faults {out['faults']}", flush=True)
     return out
