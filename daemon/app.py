@@ -94,9 +94,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         for item in setup_helper_threads(cfg.loop.helper_priority).items:
             (log.info if item.granted or not item.requested else log.warning)(
                 "real-time", item=item.name, granted=item.granted, requested=item.requested, detail=item.detail)
-    from daemon.runtime.face import new_base_name
+    from daemon.runtime.face import new_base_name, sweep_stale_segments
     from daemon.runtime.shm_telemetry import SharedTelemetryRing
 
+    stale = sweep_stale_segments()  # of daemons killed before they could remove them
+    if stale:
+        log.info("stale shared memory removed", segments=stale)
     face_base = new_base_name()
     # The tick writes its telemetry rows straight into shared memory, where the companion reads them.
     daemon = Daemon(cfg, source=source, telemetry=lambda axes: SharedTelemetryRing(

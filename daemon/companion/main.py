@@ -55,10 +55,23 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _ordinary_priority() -> None:
+    """SCHED_OTHER: the daemon's threads are SCHED_FIFO 1 because they share the loop's GIL
+    (``daemon/timing/rt.py``, ``setup_helper_threads``), and we inherit that from the thread that
+    spawned us. Here no thread shares that GIL, so none needs it, and a FIFO companion would take
+    a core from every ordinary process (the plant emulator in development) for as long as it
+    computes: its start-up alone is a second of imports. Lowering is always permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
     if not _die_with_parent(args.parent_pid):
         return FAILED
+    _ordinary_priority()  # before the imports
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from daemon.systemd.logging import configure_logging, get_logger
 
@@ -86,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Event) -> int:
     from daemon.runtime.control_socket import ControlServer
+    from daemon.runtime.face import HEARTBEAT_S
 
     zsvc = server = None
     try:
@@ -112,7 +126,8 @@ def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Even
         log.info("control socket", path=str(sock_path))
         handle.notify("ready", zenoh=cfg.zenoh.enabled, control_socket=str(sock_path), pid=os.getpid())
         while not stop.is_set() and not handle.parent_gone.is_set():
-            stop.wait(0.1)
+            stop.wait(HEARTBEAT_S)
+            handle.notify("alive")  # the daemon kills a companion that falls silent (hung)
         return 0
     finally:
         if zsvc is not None:

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import select
 import socket
@@ -42,6 +43,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from daemon.runtime.api import Event, TargetRequest, TargetResult
@@ -51,8 +53,14 @@ BACKOFF_FIRST_S = 0.2
 BACKOFF_MAX_S = 5.0
 STABLE_S = 10.0              # a companion up this long resets the back-off
 READY_TIMEOUT_S = 30.0       # a companion that is not ready by then is killed and respawned
-REQUEST_SLOTS, REQUEST_SLOT_BYTES = 64, 65536
-EVENT_SLOTS, EVENT_SLOT_BYTES = 1024, 8192
+HEARTBEAT_S = 1.0            # the companion says "alive" this often (daemon/companion/main.py)
+UNRESPONSIVE_S = 5.0         # silent this long while up (hung, stopped): killed and respawned
+# Sizes: a request or reply (the config is the largest, ~10 kB) in one slot; more slots than the
+# face has threads that call (each waits for its reply); events are a few hundred bytes.
+REQUEST_SLOTS, REQUEST_SLOT_BYTES = 16, 65536
+EVENT_SLOTS, EVENT_SLOT_BYTES = 1024, 2048
+SHM_DIR = Path("/dev/shm")
+_SEGMENT_NAME = re.compile(r"^hydrotrack-(\d+)-[0-9a-f]{8}-")
 
 # -- the wire format of the queues (JSON: the face thread and the companion, never the tick) -------
 
@@ -112,6 +120,39 @@ def new_base_name() -> str:
     return f"hydrotrack-{os.getpid()}-{secrets.token_hex(4)}"
 
 
+def sweep_stale_segments(shm_dir: Path = SHM_DIR) -> list[str]:
+    """Remove the segments of hydrotrack daemons that are gone (killed with SIGKILL: no clean-up ran;
+    under systemd ``RemoveIPC=yes`` does this too). A name carries its daemon's pid; a live pid's
+    segments (another daemon on this computer) are left alone, and so is anything not ours to remove."""
+    removed: list[str] = []
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return removed
+    for name in names:
+        m = _SEGMENT_NAME.match(name)
+        if m is None or _pid_alive(int(m.group(1))):
+            continue
+        try:
+            (shm_dir / name).unlink()
+        except OSError:
+            continue
+        removed.append(name)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's live process
+    return True
+
+
 class FaceLink:
     """Spawns ``python -m daemon.companion`` and serves it; see the module docstring.
 
@@ -144,6 +185,8 @@ class FaceLink:
         self._sock: socket.socket | None = None
         self._chan: Channel | None = None
         self._backoff_s = BACKOFF_FIRST_S
+        self._last_heard = 0.0       # CLOCK_MONOTONIC of the companion's last message
+        self._kill_reason = ""       # why we killed it ourselves (hung, not ready): in last_loss
         self._next_spawn = 0.0
         self._ready_deadline = 0.0
         self._stop = threading.Event()
@@ -264,8 +307,14 @@ class FaceLink:
         if eof or rc is not None:
             self._lost(rc)
         elif self.state == "starting" and now > self._ready_deadline:
-            self.log.error("network face did not become ready; killing it", pid=self._proc.pid,
-                           timeout_s=self.ready_timeout_s)
+            self.log.error("network face not ready", pid=self._proc.pid, timeout_s=self.ready_timeout_s,
+                           action="killed, to be respawned")
+            self._kill_reason = f"not ready within {self.ready_timeout_s:g} s"
+            self._proc.kill()
+        elif self.state == "up" and now - self._last_heard > UNRESPONSIVE_S and not self._kill_reason:
+            self.log.error("network face unresponsive", pid=self._proc.pid, silent_s=round(now - self._last_heard, 3),
+                           action="killed, to be respawned")
+            self._kill_reason = f"unresponsive for {UNRESPONSIVE_S:g} s"
             self._proc.kill()
         elif self.state == "up" and self.up_since_mono_s is not None and now - self.up_since_mono_s > STABLE_S:
             self._backoff_s = BACKOFF_FIRST_S
@@ -312,6 +361,9 @@ class FaceLink:
                 proc.kill()
                 rc = proc.wait(5.0)
         how = f"killed by signal {-rc}" if rc < 0 else f"exit code {rc}"
+        if self._kill_reason:
+            how = f"{how} (by the daemon: {self._kill_reason})"
+            self._kill_reason = ""
         was = self.state
         chan = self._chan
         if chan is not None:
@@ -350,6 +402,7 @@ class FaceLink:
             raw = chan.requests.get()
             if raw is None:
                 return
+            self._last_heard = time.monotonic()
             try:
                 msg = json.loads(raw)
                 rid = msg.get("id", 0)
@@ -374,6 +427,8 @@ class FaceLink:
             return {"result": h.command(str(msg["name"]), msg.get("args"))}
         if op == "status":
             return {"result": h.status()}
+        if op == "alive":
+            return {}
         if op == "ready":
             self._became_ready(msg)
             return {}

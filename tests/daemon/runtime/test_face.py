@@ -135,3 +135,51 @@ def test_killing_the_companion_leaves_the_axes_alone_and_it_comes_back(tmp_path)
                 assert not d.events("fault")
     finally:
         notify.close()
+
+
+def test_the_segments_of_a_dead_daemon_are_swept_and_a_live_ones_are_not(tmp_path):
+    from daemon.runtime.face import sweep_stale_segments
+
+    gone = _dead_pid()
+    names = [f"hydrotrack-{gone}-0123abcd-tel", f"hydrotrack-{gone}-0123abcd-g3-req",
+             f"hydrotrack-{os.getpid()}-89abcdef-tel", f"hydrotrack-{os.getppid()}-89abcdef-tel",
+             "hydrotrack-notapid-tel", "1234.zenoh"]
+    for n in names:
+        (tmp_path / n).write_bytes(b"\0" * 64)
+    removed = sweep_stale_segments(tmp_path)
+    assert sorted(removed) == sorted(names[:2])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[2:])
+
+
+def _dead_pid() -> int:
+    import subprocess
+
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid  # reaped: no process has this pid now (reuse within the test is vanishingly unlikely)
+
+
+def test_a_hung_companion_is_killed_and_respawned(tmp_path):
+    """SIGSTOP: alive but silent (as a deadlocked face would be). The daemon kills it after
+    ``UNRESPONSIVE_S`` and respawns it; the axes are untouched meanwhile."""
+    from daemon.runtime.face import UNRESPONSIVE_S
+
+    with daemon_process(default_config_path(), tmp_path / "ctl.sock", extra=["--set", "zenoh.enabled=false"]) as d:
+        assert d.request("enable")["ok"]
+        pid = d.request("status")["face"]["pid"]
+        start = len(d.logs)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            t0 = time.monotonic()
+            hung = d.wait_log("network face unresponsive", UNRESPONSIVE_S + 5.0, start=start)
+            assert UNRESPONSIVE_S - 0.5 <= time.monotonic() - t0 and hung["pid"] == pid
+            d.wait_log("network face back", 30.0, start=start)
+        finally:
+            try:
+                os.kill(pid, signal.SIGKILL)  # ours to clean up if the daemon did not
+            except ProcessLookupError:
+                pass
+        st = d.request("status")
+        assert st["face"]["last_loss"]["how"] == "killed by signal 9 (by the daemon: unresponsive for 5 s)"
+        assert st["faults"] == [] and {a["state"] for a in st["axes"].values()} == {"ENABLED"}
+        assert not d.events("fault")
