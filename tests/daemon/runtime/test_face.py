@@ -58,6 +58,14 @@ class NotifySocket:
         self.sock.close()
 
 
+def _eventually(pred, timeout_s: float = 2.0):
+    """The notify socket's reader thread runs on its own: a datagram sent may not be collected yet."""
+    deadline = time.monotonic() + timeout_s
+    while not (got := pred()) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return got
+
+
 def _send_until_answered(c: DaemonClient, target: dict, timeout_s: float = 20.0) -> dict:
     """The client's Zenoh session finds the respawned companion on its own; until then no reply."""
     deadline = time.monotonic() + timeout_s
@@ -81,7 +89,7 @@ def _kill_face_and_wait_back(d, notify: NotifySocket) -> dict:
     d.wait_log("network face back", 30.0, start=start)
     t_back = time.monotonic()
     # systemd heard of it, and the watchdog went on being fed by the loop meanwhile
-    assert [t for t in notify.times("STATUS", "network face lost") if t_kill <= t <= t_back]
+    assert _eventually(lambda: [t for t in notify.times("STATUS", "network face lost") if t_kill <= t <= t_back])
     pings = [t for t in notify.times("WATCHDOG") if t_kill - 1.0 <= t <= t_back]
     pings.append(t_back)
     gaps = [b - a for a, b in zip(pings, pings[1:], strict=False)]
@@ -104,7 +112,7 @@ def test_killing_the_companion_leaves_the_axes_alone_and_it_comes_back(tmp_path)
             sets += ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}"]
             env = {"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "1000000"}
             with daemon_process(default_config_path(), tmp_path / "ctl.sock", extra=sets, env=env) as d:
-                assert notify.times("READY")  # both up: the loop's axes and the face
+                assert _eventually(lambda: notify.times("READY"))  # both up: the loop's axes and the face
                 with DaemonClient(load_config(), connect=[ep], timeout_s=3.0) as c:
                     assert c.alive(10.0)
                     assert c.command("enable")["ok"]
@@ -183,3 +191,26 @@ def test_a_hung_companion_is_killed_and_respawned(tmp_path):
         assert st["face"]["last_loss"]["how"] == "killed by signal 9 (by the daemon: unresponsive for 5 s)"
         assert st["faults"] == [] and {a["state"] for a in st["axes"].values()} == {"ENABLED"}
         assert not d.events("fault")
+
+
+def test_a_first_companion_that_cannot_start_fails_the_start_with_its_reason(tmp_path):
+    """The control socket's path is served by another process (outside the instance lock's reach:
+    another lock directory): the companion refuses it, and the daemon exits 1 without READY."""
+    sock_path = tmp_path / "ctl.sock"
+    squatter = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    squatter.bind(str(sock_path))
+    squatter.listen(1)
+    notify = NotifySocket(tmp_path / "notify.sock")
+    try:
+        with daemon_process(default_config_path(), sock_path, extra=["--set", "zenoh.enabled=false"],
+                            env={"NOTIFY_SOCKET": notify.path}, wait_ready=False,
+                            lock_dir=tmp_path / "other-locks") as d:
+            rc = d.proc.wait(30)
+            failed = d.wait_log("start-up failed: network face", 1.0)
+        assert rc == 1
+        assert "is served by another process" in failed["error"]
+        assert not d.events("ready") and not notify.times("READY")
+        assert _eventually(lambda: notify.times("STATUS", "start-up failed: network face"))
+    finally:
+        squatter.close()
+        notify.close()
