@@ -119,12 +119,21 @@ class ShmHandle:
 
     def command(self, name: str, args: Mapping[str, Any] | None = None) -> dict[str, Any]:
         try:
-            return dict(self.call("command", name=name, args=dict(args) if args else None))
+            reply = dict(self.call("command", name=name, args=dict(args) if args else None))
         except FaceCallError as err:
             return {"ok": False, "error": str(err)}
+        return self._with_counters(reply) if name == "status" else reply
 
     def status(self) -> dict[str, Any]:
-        return dict(self.call("status"))
+        return self._with_counters(dict(self.call("status")))
+
+    def _with_counters(self, st: dict[str, Any]) -> dict[str, Any]:
+        """This side's overrun counters beside the daemon's view of the face."""
+        face = st.get("face")
+        if isinstance(face, dict):
+            face["companion"] = {"events_lost": self.events_lost, "requests_refused": self.requests.refused,
+                                 "replies_refused": self.replies.refused}
+        return st
 
     def add_event_listener(self, callback: Callable[[Event], None]) -> None:
         self._listeners.append(callback)

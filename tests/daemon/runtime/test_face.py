@@ -99,6 +99,7 @@ def _kill_face_and_wait_back(d, notify: NotifySocket) -> dict:
     assert face["state"] == "up" and face["pid"] != old["pid"]
     assert face["lost_total"] == old["lost_total"] + 1 and face["restarts"] == old["restarts"] + 1
     assert face["last_loss"]["how"] == "killed by signal 9" and face["last_loss"]["was"] == "up"
+    assert face["companion"] == {"events_lost": 0, "requests_refused": 0, "replies_refused": 0}
     assert not [o for o in d.logs[start:] if o.get("event") == "fault"], "a fault while the face was gone"
     return st
 
