@@ -208,8 +208,10 @@ def _start_face(cfg: DaemonConfig, daemon, sock_path: Path, log, log_level: str,
     def argv(names, fd):
         return companion_argv(names, fd, str(sock_path), log_level, cfg.logging.json_lines, journal)
 
+    from daemon.runtime.targets import TargetValidator
+
     face = FaceLink(daemon, ring.name.removesuffix("-tel"), ring.name, argv, cfg.model_dump_json().encode(), log,
-                    telemetry=ring)
+                    telemetry=ring, validator=TargetValidator.from_config(cfg))
     daemon.face = face
     daemon.add_event_listener(face.on_event)
     return face.start()

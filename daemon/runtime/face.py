@@ -71,7 +71,7 @@ def target_to_json(req: TargetRequest) -> dict[str, Any]:
 
 
 def target_from_json(obj: Mapping[str, Any]) -> TargetRequest:
-    positions = {str(k): float(v) for k, v in obj["positions_m"].items()}
+    positions = {str(k): v for k, v in obj["positions_m"].items()}  # as sent: the re-check judges the types
     return TargetRequest(target_id=str(obj["id"]), positions_m=positions,
                          move_time_s=obj.get("move_time_s"), max_velocity_m_per_s=obj.get("max_velocity_m_per_s"),
                          arrival_ns=obj.get("arrival_ns"))
@@ -161,7 +161,7 @@ class FaceLink:
 
     def __init__(self, handle, base: str, tel_name: str, argv: Callable[[dict[str, str], int], Sequence[str]],
                  config_json: bytes, log, *, env: Mapping[str, str] | None = None, telemetry=None,
-                 ready_timeout_s: float = READY_TIMEOUT_S) -> None:
+                 validator=None, ready_timeout_s: float = READY_TIMEOUT_S) -> None:
         self.handle = handle
         self.base = base
         self.tel_name = tel_name
@@ -171,6 +171,11 @@ class FaceLink:
         self._env = dict(env) if env is not None else None
         self.ready_timeout_s = ready_timeout_s
         self.telemetry = telemetry   # the SharedTelemetryRing: a dead reader's cursor is cleared
+        # A TargetValidator: every target from the companion is checked again here (types, finite,
+        # soft limits less the margin) before it is planned. The companion checked it already, but
+        # shared memory is writable by any process of the service's user, and a bug there must not
+        # reach the valves: the process that moves the axes trusts no other.
+        self.validator = validator
         self.respawn = True          # False once the daemon stops: a face lost then stays lost
         self.state = "starting"      # starting | up | lost | stopped
         self.generation = 0
@@ -180,6 +185,7 @@ class FaceLink:
         self.first_failure: str | None = None  # the first companion's own reason it could not start
         self.dropped_requests = 0    # left in a dead companion's queue, never executed
         self.dropped_replies = 0
+        self.refused_targets = 0     # targets the companion passed and the re-check here refused
         self.event_overflow = 0
         self._proc: subprocess.Popen | None = None
         self._sock: socket.socket | None = None
@@ -204,6 +210,7 @@ class FaceLink:
                 "generation": self.generation, "restarts": max(self.generation - 1, 0), "lost_total": self.lost_total,
                 "last_loss": self.last_loss, "dropped_requests": self.dropped_requests,
                 "dropped_replies": self.dropped_replies, "events_overflow": self.event_overflow,
+                "refused_targets": self.refused_targets,
                 "up_s": None if self.up_since_mono_s is None else round(time.monotonic() - self.up_since_mono_s, 3)}
 
     @property
@@ -422,7 +429,12 @@ class FaceLink:
         op = msg.get("op")
         h = self.handle
         if op == "target":
-            return {"result": result_to_json(h.submit_target(target_from_json(msg["target"])))}
+            req = target_from_json(msg["target"])
+            refused = self._recheck(req)
+            if refused:
+                self.refused_targets += 1
+                return {"result": result_to_json(TargetResult(False, f"refused by the control process: {refused}"))}
+            return {"result": result_to_json(h.submit_target(req))}
         if op == "command":
             return {"result": h.command(str(msg["name"]), msg.get("args"))}
         if op == "status":
@@ -437,6 +449,18 @@ class FaceLink:
                 self.first_failure = str(msg.get("error", "unknown"))
             return {}
         return {"error": f"unknown op {op!r}"}
+
+    def _recheck(self, req: TargetRequest) -> str:
+        """"" if the validator passes ``req`` as the companion should have, else the reason."""
+        if self.validator is None:
+            return ""
+        obj: dict[str, Any] = {"id": req.target_id, **{f"{a}_m": v for a, v in req.positions_m.items()}}
+        if req.move_time_s is not None:
+            obj["move_time_s"] = req.move_time_s
+        if req.max_velocity_m_per_s is not None:
+            obj["max_velocity_m_per_s"] = req.max_velocity_m_per_s
+        checked = self.validator.check(req.target_id, obj)
+        return checked if isinstance(checked, str) else ""
 
     def _became_ready(self, msg: Mapping[str, Any]) -> None:
         back = self.lost_total > 0

@@ -215,3 +215,45 @@ def test_a_first_companion_that_cannot_start_fails_the_start_with_its_reason(tmp
     finally:
         squatter.close()
         notify.close()
+
+
+class _Runtime:
+    """The daemon's handle as the face thread sees it: records what reaches ``submit_target``."""
+
+    def __init__(self) -> None:
+        self.submitted: list = []
+
+    def submit_target(self, request):
+        from daemon.runtime.api import TargetResult
+
+        self.submitted.append(request)
+        return TargetResult(True, "", False, 0.2)
+
+
+@pytest.mark.parametrize("positions, why", [
+    ({"x": 5.0}, "outside the soft limits"),
+    ({"x": float("nan")}, "not finite"),
+    ({"x": "0.1"}, "must be a number"),
+    ({"x": True}, "must be a number"),
+    ({"z": 0.1}, "unknown"),
+    ({}, "no axis position"),
+])
+def test_a_target_from_the_companion_is_checked_again_before_it_is_planned(positions, why):
+    """Shared memory is writable by any process of the service's user: a bad target that got past
+    the companion (a bug, a forged message) is refused by the process that moves the axes."""
+    import json
+
+    from daemon.runtime.face import FaceLink, encode
+    from daemon.runtime.targets import TargetValidator
+    from daemon.systemd.logging import get_logger
+
+    cfg = load_config()
+    runtime = _Runtime()
+    link = FaceLink(runtime, "unused", "unused-tel", lambda names, fd: [], b"", get_logger("test"),
+                    validator=TargetValidator.from_config(cfg))
+    msg = json.loads(encode({"id": 7, "op": "target", "target": {"id": "t1", "positions_m": positions}}))
+    reply = link._handle(msg)["result"]
+    assert not reply["accepted"] and why in reply["reason"] and "refused by the control process" in reply["reason"]
+    assert runtime.submitted == [] and link.refused_targets == 1
+    good = json.loads(encode({"id": 8, "op": "target", "target": {"id": "t2", "positions_m": {"x": 0.12}}}))
+    assert link._handle(good)["result"]["accepted"] and len(runtime.submitted) == 1
