@@ -187,5 +187,12 @@ class ShmHandle:
                     continue
 
     def close(self) -> None:
+        """Stop the reader and unmap the segments (the daemon owns and unlinks them). Unmapped here,
+        not at interpreter exit, where ``SharedMemory.__del__`` would find our views still alive."""
         self.parent_gone.set()
-        self._thread.join(1.0)
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        if self._thread.is_alive():
+            return  # still reading: the mappings go with the process
+        for seg in (self.telemetry, self.requests, self.replies, self.events):
+            seg.close()
