@@ -257,3 +257,38 @@ def test_a_target_from_the_companion_is_checked_again_before_it_is_planned(posit
     assert runtime.submitted == [] and link.refused_targets == 1
     good = json.loads(encode({"id": 8, "op": "target", "target": {"id": "t2", "positions_m": {"x": 0.12}}}))
     assert link._handle(good)["result"]["accepted"] and len(runtime.submitted) == 1
+
+
+class _Log:
+    """A structlog stand-in that keeps (level, event, fields)."""
+
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str, dict]] = []
+
+    def __getattr__(self, level: str):
+        return lambda event, **kw: self.lines.append((level, event, kw))
+
+
+def test_a_companion_that_keeps_dying_is_respawned_with_a_doubling_back_off_and_its_segments_go():
+    import sys
+
+    from daemon.runtime.face import BACKOFF_FIRST_S, SHM_DIR, FaceLink, new_base_name
+
+    log = _Log()
+    base = new_base_name()
+    link = FaceLink(_Runtime(), base, f"{base}-tel", lambda names, fd: [sys.executable, "-c", "raise SystemExit(3)"],
+                    b"", log).start()
+    try:
+        assert not link.wait_first(10.0)  # it ended before it was ready: a failed start for the caller
+        assert link.first_failure == "the network face exited before it was ready (exit code 3)"
+        deadline = time.monotonic() + 20.0
+        while link.lost_total < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        link.close()
+    delays = [kw["respawn_in_s"] for level, event, kw in log.lines if event == "network face lost"]
+    assert len(delays) >= 4
+    for k, d in enumerate(delays[:4]):  # 0.2, 0.4, 0.8, 1.6 s (rounded to the ms when logged)
+        assert abs(d - BACKOFF_FIRST_S * 2 ** k) <= 0.002, delays
+    assert link.status()["last_loss"]["how"] == "exit code 3" and link.state == "stopped"
+    assert not [p for p in SHM_DIR.iterdir() if p.name.startswith(base)]  # every generation's segments unlinked
