@@ -1,8 +1,9 @@
 """The composition root: ``hydrotrack run`` wires the service together.
 
-The runtime (``daemon/runtime/``: HAL, loop, supervisor, control socket), its Zenoh face
-(``daemon/net/``) and the recorders (``daemon/recording/``) know nothing of each other's start-up;
-this module opens them in order, hands each what it needs and closes them in reverse. It sits on
+The runtime (``daemon/runtime/``: HAL, loop, supervisor), its network face (Zenoh, ``daemon/net/``,
+and the control socket, run in the companion process: ``daemon/runtime/face.py``,
+``daemon/companion/``) and the recorders (``daemon/recording/``) know nothing of each other's
+start-up; this module opens them in order, hands each what it needs and closes them in reverse. It sits on
 the top floor (docs/architecture.md, "The dependency rule"): it may import every package, none
 imports it but the CLI."""
 

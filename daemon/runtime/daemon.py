@@ -6,8 +6,9 @@ Threads:
   for this thread only, after every other thread exists so none inherits it);
 * the **main thread** runs the supervisor (``supervisor.py``): events to the log and listeners,
   READY/WATCHDOG/STATUS to systemd, timing summaries, SIGTERM's controlled stop;
-* callers of the handle (the local control socket, Zenoh callbacks, a script) plan on their own
-  threads and post to the loop's mailbox.
+* callers of the handle plan on their own threads and post to the loop's mailbox: under
+  ``hydrotrack run`` the face thread (``face.py``) on behalf of the companion process, which runs
+  Zenoh and the control socket; a script; in-process users (tests, experiments).
 
 Everything a caller may do goes through ``submit_target`` and ``command``; both validate, then
 either post to the tick and wait for its answer (a few ms) or return the reason at once.
