@@ -6,8 +6,9 @@ Threads:
   for this thread only, after every other thread exists so none inherits it);
 * the **main thread** runs the supervisor (``supervisor.py``): events to the log and listeners,
   READY/WATCHDOG/STATUS to systemd, timing summaries, SIGTERM's controlled stop;
-* callers of the handle (the local control socket, Zenoh callbacks, a script) plan on their own
-  threads and post to the loop's mailbox.
+* callers of the handle plan on their own threads and post to the loop's mailbox: under
+  ``hydrotrack run`` the face thread (``face.py``) on behalf of the companion process, which runs
+  Zenoh and the control socket; a script; in-process users (tests, experiments).
 
 Everything a caller may do goes through ``submit_target`` and ``command``; both validate, then
 either post to the tick and wait for its answer (a few ms) or return the reason at once.
@@ -52,8 +53,13 @@ class DaemonError(RuntimeError):
 class Daemon:
     """``RuntimeHandle`` over a ``ControlLoop``; see the module docstring."""
 
-    def __init__(self, cfg: DaemonConfig, backend: HalBackend | None = None, *, source: str = "") -> None:
+    def __init__(self, cfg: DaemonConfig, backend: HalBackend | None = None, *, source: str = "",
+                 telemetry: Callable[[tuple[str, ...]], Any] | None = None) -> None:
+        """``telemetry(axes)``: builds the loop's telemetry ring (``hydrotrack run``: one in shared
+        memory, ``daemon/runtime/shm_telemetry.py``); None: the in-process ``TelemetryRing``."""
         self.cfg = cfg
+        self._telemetry_factory = telemetry
+        self.face: Any = None  # hydrotrack run: the companion's FaceLink (daemon/runtime/face.py)
         self.source = source
         self.machine = cfg.machine
         self.axes = tuple(cfg.axes)
@@ -107,7 +113,8 @@ class Daemon:
         self.lockstep = bool(b.lockstep)
         clock = (LockstepClock(cfg.sample_period_s) if self.lockstep
                  else RealTimeClock(cfg.sample_period_s, cfg.loop.busy_wait_s))
-        self.loop = ControlLoop(cfg, b, clock)
+        ring = self._telemetry_factory(tuple(b.axes)) if self._telemetry_factory is not None else None
+        self.loop = ControlLoop(cfg, b, clock, telemetry=ring)
         self.planner = Planner(self.loop)
 
     def start_loop(self, until_s: float = float("inf")) -> None:
@@ -407,6 +414,8 @@ class Daemon:
             "hal": {"backend": loop.backend.name, **({"counters": dict(loop.backend.counters)}
                                                      if loop.backend.counters else {})},
             "config_file": self.source,  # which file the daemon runs on (daemon/config_locate.py)
+            # hydrotrack run: the companion process that serves Zenoh and the control socket
+            **({"face": self.face.status()} if self.face is not None else {}),
         }
 
     def add_event_listener(self, callback: Callable[[Event], None]) -> None:
