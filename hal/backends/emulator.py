@@ -22,10 +22,14 @@ opener can start the emulator process for the run (``spawns_for``; ``hal.open_ba
 
 from __future__ import annotations
 
+import array
 import dataclasses
+import fcntl
 import itertools
 import select
 import socket
+import struct
+import termios
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -114,6 +118,9 @@ def parse_emulator_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
 _PLANT_BITS = wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST
 _PLANT_TEXT = {0: "", wire.ST_VALVE_STUCK: "valve spool stuck", wire.ST_SUPPLY_LOST: "supply pressure lost",
                _PLANT_BITS: "valve spool stuck; supply pressure lost"}
+_ST_POSITION_VALID, _ST_P_HEAD_VALID = wire.ST_POSITION_VALID, wire.ST_P_HEAD_VALID
+_ST_P_ROD_VALID, _ST_VALVE_FAILSAFE = wire.ST_P_ROD_VALID, wire.ST_VALVE_FAILSAFE
+_FIONREAD = termios.FIONREAD  # SIOCINQ on a UDP socket: the size of the next datagram, 0 when none
 
 
 class EmulatorBackend(hal.HalBackend):
@@ -146,11 +153,24 @@ class EmulatorBackend(hal.HalBackend):
         self.peer_epoch: int | None = None
         self._restart_text = ""  # set when a restart was seen, raised once by the next read()
         self._cw = wire.CommandWriter(n, self.epoch)
+        self._n_axes = n
         self._sensor_size = wire.sensor_size(n)
-        # Two receive buffers: the newest SENSOR frame is kept in ``_best``, the socket reads into ``_rx``.
+        # A SENSOR frame of our axis count in one unpack: the header's nine fields, then four per
+        # axis (wire.SENSOR_HEAD + n x wire.SENSOR_AXIS, the same little-endian layout).
+        self._sensor_unpack = struct.Struct(wire.SENSOR_HEAD.format + wire.SENSOR_AXIS.format[1:] * n).unpack_from
+        # Per axis, the calibration's constants for the tick's inline conversion: the same
+        # arithmetic as ``AxisCalibration.position_m``/``pressure_Pa``, so the same floats.
+        self._cal_terms = tuple((c.position_offset_m, c.position_resolution_m, c.pressure_zero_counts,
+                                 c.pressure_full_scale_Pa / c.pressure_span_counts) for c in self._cal)
         self._rx = bytearray(wire.MAX_DATAGRAM)
-        self._best = bytearray(wire.MAX_DATAGRAM)
+        #: The newest SENSOR frame's fields (``_sensor_unpack``), decoded into the samples by ``read()``.
+        self._best: tuple = ()
         self._have_best = False
+        # FIONREAD's answer: the size of the next waiting datagram, 0 when none (see ``_drain``).
+        self._pending = array.array("i", [0])
+        self._fd = -1
+        # A frame overdue by this much makes ``read()`` try one receive regardless (``_probe``).
+        self._overdue_s = 2.0 * self.sample_period_s
         self._last_seq: int | None = None
         self._last_echo = 0
         self._cmd_seq = 0
@@ -181,6 +201,7 @@ class EmulatorBackend(hal.HalBackend):
             s.close()
             raise HalOpenError(f"emulator backend: cannot reach {self.host}:{self.port}: {err}") from None
         self._sock = s
+        self._fd = s.fileno()
         try:
             info = self._control("info")
         except HalLinkError as err:
@@ -216,56 +237,94 @@ class EmulatorBackend(hal.HalBackend):
             self._sock = None
 
     # -- receive -----------------------------------------------------------------------------------
-    def _drain(self) -> None:
-        """Take every waiting datagram; keep the newest SENSOR frame, apply TRUTH, stash replies."""
+    def _drain(self) -> int:
+        """Take every waiting datagram; keep the newest SENSOR frame, apply TRUTH, stash replies.
+        Returns how many datagrams it took.
+
+        Each receive is asked for only once FIONREAD says a datagram waits (the size of the next
+        one; 0 when none), so an empty socket costs one ioctl and no exception: ``recv_into`` on a
+        non-blocking socket says "empty" only by raising ``BlockingIOError``, an exception object
+        and its traceback per tick. Measured on this VM (``python -m bench tick-cost``): ioctl
+        0.27 us, a receive 0.33 us, the raising receive 0.76 us; one ``recvmmsg`` through ctypes
+        (one syscall for the lot) 0.95 us, dearer than ioctl + receive + ioctl. A zero-length
+        datagram also reads as 0; ``_probe`` takes it when a frame is overdue (it would otherwise
+        hold every frame behind it back)."""
+        ioctl, fd, pending = fcntl.ioctl, self._fd, self._pending
+        taken = 0
+        while True:
+            try:
+                ioctl(fd, _FIONREAD, pending)
+            except OSError as err:
+                raise HalLinkError(f"emulator link error: {err}") from None
+            if not pending[0]:
+                return taken
+            self._receive()
+            taken += 1
+
+    def _probe(self) -> None:
+        """One receive whatever FIONREAD said, then the rest: off the steady path (a frame overdue,
+        or ``select`` saw the socket readable and ``_drain`` found nothing). It takes a zero-length
+        datagram, and it is where a refused or broken link raises even while we send nothing."""
+        if self._receive():
+            self._drain()
+
+    def _receive(self) -> bool:
+        """Receive one datagram and take it; False when there was none."""
         sock = self._sock
         assert sock is not None
         rx = self._rx
-        while True:
+        try:
+            n = sock.recv_into(rx)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except ConnectionRefusedError:
+            raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
+        except OSError as err:
+            raise HalLinkError(f"emulator link error: {err}") from None
+        if n == self._sensor_size:  # the steady case: one SENSOR frame of our axes, one unpack
+            f = self._sensor_unpack(rx)
+            if f[0] == wire.MAGIC and f[1] == wire.WIRE_VERSION and f[2] == wire.SENSOR and f[3] == self._n_axes:
+                self._take_sensor(f)
+                return True
+        self._take_other(rx, n)
+        return True
+
+    def _take_sensor(self, f: tuple) -> None:
+        seq = f[5]
+        if f[wire.SENSOR_EPOCH] != self.peer_epoch:
+            self._peer_restarted(f[wire.SENSOR_EPOCH])
+        elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
+            self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
+            return
+        self._last_seq = seq
+        self._best = f
+        self._have_best = True
+        self._last_rx_s = time.monotonic()
+        self.counters["frames"] += 1
+
+    def _take_other(self, rx: bytearray, n: int) -> None:
+        """Anything but a well-formed SENSOR frame of our axis count: validated in full."""
+        try:
+            mtype = wire.validate(rx, n)
+        except wire.WireError:
+            self.counters["rx_bad"] += 1
+            return
+        if mtype == wire.SENSOR:
+            self.counters["rx_bad"] += 1  # another axis count (ours took the fast path)
+        elif mtype == wire.TRUTH:
+            if self._truth is not None:
+                self._decode_truth(rx, n)
+        elif mtype == wire.CONTROL_REPLY:
             try:
-                n = sock.recv_into(rx)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:
-                raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
-            except OSError as err:
-                raise HalLinkError(f"emulator link error: {err}") from None
-            try:
-                mtype = wire.validate(rx, n)
+                reply = wire.unpack_control(rx, n)
             except wire.WireError:
                 self.counters["rx_bad"] += 1
-                continue
-            if mtype == wire.SENSOR:
-                if n != self._sensor_size:
-                    self.counters["rx_bad"] += 1  # another axis count
-                    continue
-                head = wire.SENSOR_HEAD.unpack_from(rx, 0)
-                seq = head[5]
-                if head[wire.SENSOR_EPOCH] != self.peer_epoch:
-                    self._peer_restarted(head[wire.SENSOR_EPOCH])
-                elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
-                    self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
-                    continue
-                self._last_seq = seq
-                self._rx, self._best = self._best, rx  # swap: no copy
-                rx = self._rx
-                self._have_best = True
-                self._last_rx_s = time.monotonic()
-                self.counters["frames"] += 1
-            elif mtype == wire.TRUTH:
-                if self._truth is not None:
-                    self._decode_truth(rx, n)
-            elif mtype == wire.CONTROL_REPLY:
-                try:
-                    reply = wire.unpack_control(rx, n)
-                except wire.WireError:
-                    self.counters["rx_bad"] += 1
-                    continue
-                rid = reply.get("id")
-                if isinstance(rid, int):
-                    self._replies[rid] = reply
-            else:
-                self.counters["rx_bad"] += 1
+                return
+            rid = reply.get("id")
+            if isinstance(rid, int):
+                self._replies[rid] = reply
+        else:
+            self.counters["rx_bad"] += 1
 
     def _peer_restarted(self, epoch: int) -> None:
         """A SENSOR frame of another session: the emulator restarted (or another one took the port).
@@ -285,31 +344,32 @@ class EmulatorBackend(hal.HalBackend):
         if not self._have_best:
             return
         self._have_best = False
-        buf = self._best
-        _, _, _, _, flags, seq, t_ns, echo, _epoch = wire.SENSOR_HEAD.unpack_from(buf, 0)
-        self._last_echo = echo
-        t_s = t_ns * 1e-9
+        f = self._best
+        seq = f[5]
+        self._last_echo = f[7]
+        t_s = f[6] * 1e-9
         status = self.status_bits
-        off = wire.SENSOR_HEAD.size
-        size = wire.SENSOR_AXIS.size
-        unpack = wire.SENSOR_AXIS.unpack_from
+        faults = self._faults
+        cal = self._cal_terms
+        j = 9  # the first axis's fields in ``f``
         for k, s in enumerate(self._samples):
-            pos, ph, pr, st = unpack(buf, off + size * k)
-            cal = self._cal[k]
+            pos, ph, pr, st = f[j], f[j + 1], f[j + 2], f[j + 3]
+            j += 4
+            off_m, res_m, zero, pa_per_count = cal[k]
             s.seq = seq
             s.t_s = t_s
             s.position_counts = pos
             s.p_head_counts = ph
             s.p_rod_counts = pr
-            s.position_m = cal.position_m(pos)
-            s.p_head_Pa = cal.pressure_Pa(ph)
-            s.p_rod_Pa = cal.pressure_Pa(pr)
-            s.position_valid = bool(st & wire.ST_POSITION_VALID)
-            s.p_head_valid = bool(st & wire.ST_P_HEAD_VALID)
-            s.p_rod_valid = bool(st & wire.ST_P_ROD_VALID)
-            s.valve_failsafe = bool(st & wire.ST_VALVE_FAILSAFE)
+            s.position_m = off_m + pos * res_m
+            s.p_head_Pa = (ph - zero) * pa_per_count
+            s.p_rod_Pa = (pr - zero) * pa_per_count
+            s.position_valid = st & _ST_POSITION_VALID != 0
+            s.p_head_valid = st & _ST_P_HEAD_VALID != 0
+            s.p_rod_valid = st & _ST_P_ROD_VALID != 0
+            s.valve_failsafe = st & _ST_VALVE_FAILSAFE != 0
             status[k] = st
-            self._faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
+            faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
 
     def _decode_truth(self, buf: bytearray, n: int) -> None:
         truth = self._truth
@@ -328,8 +388,9 @@ class EmulatorBackend(hal.HalBackend):
             if left <= 0:
                 raise HalLinkError(f"emulator at {self.host}:{self.port}: no {what} within "
                                    f"{self.timeout_s * 1e3:.0f} ms")
-            select.select([sock], [], [], left)
-            self._drain()
+            readable, _, _ = select.select([sock], [], [], left)
+            if not self._drain() and readable:
+                self._probe()  # readable, yet FIONREAD saw nothing: an empty datagram, or an error
 
     def _control(self, cmd: str, **fields: Any) -> dict[str, Any]:
         """One control request/reply (off the tick). Raises ``HalLinkError`` (time-out) or ``HalError``."""
@@ -351,6 +412,8 @@ class EmulatorBackend(hal.HalBackend):
     def read(self) -> Sequence[SensorSample]:
         self._require_open()
         self._drain()
+        if not self._have_best and not self.lockstep and time.monotonic() - self._last_rx_s > self._overdue_s:
+            self._probe()  # a frame overdue: what FIONREAD cannot tell (an empty datagram, an error)
         if self._restart_text:
             text, self._restart_text = self._restart_text, ""
             raise HalLinkError(text)
@@ -380,7 +443,7 @@ class EmulatorBackend(hal.HalBackend):
             self._decode_best()
 
     def _best_echo(self) -> int:
-        return wire.SENSOR_HEAD.unpack_from(self._best, 0)[7]
+        return self._best[7]
 
     def _send_command(self, hflags: int) -> None:
         self._cmd_seq = (self._cmd_seq + 1) & wire.U32_MASK
