@@ -195,14 +195,21 @@ def tick_exceptions(rig: TickRig, ticks: int = 1_000, no_frame_every: int = 0) -
             seen.append(f"{frame.f_code.co_filename}:{frame.f_lineno} {frame.f_code.co_name}: {arg[0].__name__}")
         return tracer
 
-    loop, clock = rig.loop, rig.clock
-    for k in range(ticks):
-        if not no_frame_every or k % no_frame_every != no_frame_every - 1:
-            rig.send_frame()
-        sys.settrace(tracer)
-        try:
-            loop.tick(clock.wait_next())
-        finally:
-            sys.settrace(None)
-        rig.after_tick()
+    loop, clock, b = rig.loop, rig.clock, rig.backend
+    # A frame overdue in real time (two periods) makes the backend probe with a receive that may
+    # raise: right on a link gone quiet, wrong here, where a stall of this busy VM between two
+    # hand-stepped ticks is no late frame. The rig has no real-time schedule to be late against.
+    overdue_s, b._overdue_s = b._overdue_s, 3600.0
+    try:
+        for k in range(ticks):
+            if not no_frame_every or k % no_frame_every != no_frame_every - 1:
+                rig.send_frame()
+            sys.settrace(tracer)
+            try:
+                loop.tick(clock.wait_next())
+            finally:
+                sys.settrace(None)
+            rig.after_tick()
+    finally:
+        b._overdue_s = overdue_s
     return seen

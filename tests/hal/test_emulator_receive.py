@@ -1,0 +1,42 @@
+"""The ``emulator`` backend's receive path in real time (hal/backends/emulator.py ``_drain``):
+the newest of several waiting frames is the one read, and a datagram that FIONREAD cannot tell
+from none (zero bytes) does not hold back the frames behind it."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from bench._tick_rig import TickRig
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def rig():
+    with TickRig() as r:
+        r.enable()
+        yield r
+
+
+def test_the_newest_of_the_waiting_frames_is_the_one_read(rig):
+    for _ in range(3):
+        rig.send_frame()
+    rig.loop.tick(rig.clock.wait_next())
+    assert [slot.sample.seq for slot in rig.loop.slots] == [rig.seq, rig.seq]
+    assert rig.backend.counters["rx_stale"] == 0 and rig.backend.counters["rx_bad"] == 0
+
+
+def test_an_empty_datagram_does_not_hold_back_the_frames_behind_it(rig):
+    b = rig.backend
+    frames = b.counters["frames"]
+    rig.server.sock.sendto(b"", rig.server.peer)  # FIONREAD reads 0 for it, as for no datagram at all
+    rig.send_frame()
+    rig.loop.tick(rig.clock.wait_next())  # not overdue yet: the frame waits behind the empty one
+    time.sleep(3 * rig.cfg.sample_period_s)  # now it is (2 periods): the backend probes
+    rig.loop.tick(rig.clock.wait_next())
+    assert b.counters["rx_bad"] == 1, b.counters  # the empty datagram, counted and dropped
+    assert b.counters["frames"] == frames + 1 and rig.loop.slots[0].sample.seq == rig.seq
+    rig.step()
+    assert rig.faults() == [0, 0] and rig.loop.slots[0].sample.seq == rig.seq
