@@ -320,7 +320,11 @@ class LoopConfig(_Strict):
         1, ge=0, le=95, description="SCHED_FIFO priority of the daemon's other threads (they share the GIL "
                                     "with the loop: see daemon/timing/rt.py setup_helper_threads); 0: SCHED_OTHER")
     cpus: list[Annotated[int, Field(ge=0, le=4095)]] | None = Field(
-        None, min_length=1, description="CPU affinity of the loop thread (None: leave as is)")
+        None, min_length=1, description="CPU affinity of the loop thread; every other thread of the daemon is "
+                                        "moved off these CPUs (None: leave as is; docs/realtime.md)")
+    helper_cpus: list[Annotated[int, Field(ge=0, le=4095)]] | None = Field(
+        None, min_length=1, description="CPUs of every other thread when loop.cpus is set (None: every CPU the "
+                                        "process may use but the loop's)")
     lock_memory: bool = True
     gc_freeze: bool = True
     # More than one sample period is no interval for the loop's deadline (the loop would miss it).
@@ -514,6 +518,13 @@ class DaemonConfig(_Strict):
             if axis not in self.axes:
                 errors.append((f"experiments.{exp_name}.axis", f"{axis!r} is not a configured axis "
                                                                f"({', '.join(self.axes)})"))
+        lc = self.loop
+        if lc.helper_cpus is not None:
+            if lc.cpus is None:
+                errors.append(("loop.helper_cpus", "needs loop.cpus: the helper threads are kept off the loop's CPUs"))
+            elif set(lc.helper_cpus) & set(lc.cpus):
+                errors.append(("loop.helper_cpus", f"shares CPUs {sorted(set(lc.helper_cpus) & set(lc.cpus))} with "
+                                                   "loop.cpus: the loop's CPUs are its own"))
         dt = self.sample_period_s
         if self.loop.busy_wait_s >= dt:
             errors.append(("loop.busy_wait_s", f"must be shorter than sample_period_s ({dt:g} s)"))

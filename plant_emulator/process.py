@@ -82,9 +82,13 @@ def _initial_position_arg(ip: float | Mapping[str, float] | None, axes: Sequence
 def server_args(axes: Sequence[str], *, seed: int | None = None, plant_set: Sequence[str] = (),
                 plant_config: str | os.PathLike[str] | None = None,
                 initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
-                watchdog_ms: float = 10_000.0, python: str = sys.executable) -> list[str]:
+                watchdog_ms: float = 10_000.0, python: str = sys.executable,
+                cpus: Sequence[int] | None = None) -> list[str]:
+    """``cpus``: pin the real-time emulator there (``--cpus``; beside a daemon pinned to its own CPU)."""
     args = [python, "-m", "plant_emulator.udp_face.server", "--host", LOOPBACK, "--port", "0",
             "--axes", ",".join(axes), "--watchdog-ms", repr(float(watchdog_ms))]
+    if cpus is not None:
+        args += ["--cpus", ",".join(str(int(c)) for c in cpus)]
     return args + plant_args(axes, seed=seed, plant_set=plant_set, plant_config=plant_config,
                              initial_position_m=initial_position_m, lockstep=lockstep)
 
@@ -128,9 +132,10 @@ def emulator_process(axes: Sequence[str], *, seed: int | None = None, plant_set:
                      plant_config: str | os.PathLike[str] | None = None,
                      initial_position_m: float | Mapping[str, float] | None = None, lockstep: bool = True,
                      watchdog_ms: float = 10_000.0, start_timeout_s: float = 15.0,
-                     stop_timeout_s: float = 3.0) -> Iterator[EmulatorProcess]:
+                     stop_timeout_s: float = 3.0, cpus: Sequence[int] | None = None) -> Iterator[EmulatorProcess]:
     args = server_args(axes, seed=seed, plant_set=plant_set, plant_config=plant_config,
-                       initial_position_m=initial_position_m, lockstep=lockstep, watchdog_ms=watchdog_ms)
+                       initial_position_m=initial_position_m, lockstep=lockstep, watchdog_ms=watchdog_ms,
+                       cpus=cpus)
     with started(args, start_timeout_s, stop_timeout_s) as (proc, info):
         yield EmulatorProcess(proc, str(info.get("host", LOOPBACK)), int(info["port"]), args, info)
 

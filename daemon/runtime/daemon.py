@@ -120,7 +120,8 @@ class Daemon:
         def body() -> None:
             lc = self.cfg.loop
             if not self.lockstep:
-                self.rt_report = setup_realtime(lc.rt_priority, lc.cpus, lc.lock_memory, lc.gc_freeze)
+                self.rt_report = setup_realtime(lc.rt_priority, lc.cpus, lc.lock_memory, lc.gc_freeze,
+                                                helper_cpus=lc.helper_cpus)
             ready.set()
             try:
                 loop.run(until_s)

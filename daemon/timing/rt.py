@@ -8,6 +8,17 @@ Call it from the loop thread itself: on Linux the scheduler policy, affinity and
 with pid 0 belong to the calling thread only, and threads it creates afterwards inherit them, so
 start helper threads (Zenoh, CAN notifier) *before*, or they will compete at the loop's priority.
 
+PLACEMENT (docs/realtime.md): with ``cpus``, the loop thread is pinned there and every other thread
+of the process, alive at that moment, is moved off them (``isolation``: to ``helper_cpus``, by
+default every CPU the process may use but the loop's). A thread inherits its creator's affinity,
+so what the other threads start later (Zenoh's runtime adds threads on demand, a companion or an
+emulator process spawned by the main thread) stays off the loop's CPUs too; the loop thread starts
+nothing. The garbage collector has no thread: a collection runs in whichever thread allocates past
+the threshold, and the tick leaves nothing allocated (tests/daemon/runtime/test_tick_cost.py), so
+collections run in the other threads, on their CPUs (holding the GIL while they do: gc.freeze below
+keeps that short). A process started before the loop (a companion) is placed by whoever starts
+it: ``keep_threads_off(cpus, pid)``.
+
 MEMORY LOCKING: ``mlockall(MCL_CURRENT)`` from the loop thread, after start-up, and *not*
 ``MCL_FUTURE``. The loop thread is started last (``Daemon.start_loop``): by then the HAL, the loop
 with its telemetry ring, Zenoh, the control socket and the recorder exist and every module is
@@ -149,6 +160,65 @@ def _affinity(report: RtReport, cpus) -> None:
         report.add("affinity", False, f"CPUs {sorted(cpus)}: {text}")
 
 
+def helper_cpu_set(loop_cpus, helper_cpus=None, allowed=None) -> set[int]:
+    """Where every thread but the loop's goes: ``helper_cpus`` if given, else the ``allowed`` CPUs
+    (default: the calling thread's) without the loop's. Empty when no CPU is left for them."""
+    if helper_cpus is not None:
+        return set(helper_cpus) - set(loop_cpus)
+    return set(os.sched_getaffinity(0) if allowed is None else allowed) - set(loop_cpus)
+
+
+def keep_threads_off(loop_cpus, pid: int | None = None, helper_cpus=None) -> tuple[int, set[int], list[str]]:
+    """Move every thread of process ``pid`` (default this one, less the calling thread) off
+    ``loop_cpus``, onto ``helper_cpu_set(loop_cpus, helper_cpus)``. Returns (threads moved, the
+    CPUs they went to, a refusal per thread that could not be moved). A thread that ended meanwhile
+    is no refusal. Linux only (/proc/<pid>/task); raises OSError where there is none."""
+    import threading
+
+    target = helper_cpu_set(loop_cpus, helper_cpus)
+    if not target:
+        raise ValueError(f"no CPU left for the other threads (loop on {sorted(loop_cpus)})")
+    own = threading.get_native_id() if pid is None else -1
+    moved, refused = 0, []
+    for name in os.listdir(f"/proc/{'self' if pid is None else pid}/task"):
+        tid = int(name)
+        if tid == own:
+            continue
+        try:
+            os.sched_setaffinity(tid, target)
+            moved += 1
+        except ProcessLookupError:
+            continue
+        except OSError as exc:
+            refused.append(f"thread {tid}: {_errno_text(exc)}")
+    return moved, target, refused
+
+
+def _isolation(report: RtReport, cpus, helper_cpus, allowed: set[int]) -> None:
+    """The other threads of this process off the loop's CPUs (after ``_affinity`` pinned the loop)."""
+    if cpus is None:
+        report.add("isolation", False, "other threads share every CPU with the loop (no loop.cpus)",
+                   requested=False)
+        return
+    if not report.granted("affinity"):
+        report.add("isolation", False, "the loop thread is not pinned: nothing to keep the others off")
+        return
+    target = helper_cpu_set(cpus, helper_cpus, allowed)
+    if not target:
+        report.add("isolation", False, f"no CPU left for the other threads: allowed {sorted(allowed)}, "
+                                       f"the loop on {sorted(cpus)}; they share the loop's")
+        return
+    try:
+        moved, target, refused = keep_threads_off(cpus, helper_cpus=sorted(target))
+    except (OSError, ValueError) as exc:
+        text = _errno_text(exc) if isinstance(exc, OSError) else str(exc)
+        report.add("isolation", False, f"other threads not moved: {text}")
+        return
+    detail = (f"{moved} other threads moved to CPUs {sorted(target)} (threads they start inherit it)"
+              + (f"; refused: {'; '.join(refused)}" if refused else ""))
+    report.add("isolation", not refused, detail)
+
+
 def _libc_setting(report: RtReport, item: str, call: str, granted: str, fn) -> None:
     """Run ``fn(libc)`` (a libc call returning 0 on success) and report granted or the errno."""
     try:
@@ -237,11 +307,18 @@ def _gc(report: RtReport, gc_disable: bool) -> None:
 
 
 def setup_realtime(priority: int = 80, cpus=None, lock_memory: bool = True, gc_freeze: bool = True,
-                   gc_disable: bool = False, timer_slack: bool = True) -> RtReport:
-    """Try each real-time measure for the calling thread; return what was granted and refused."""
+                   gc_disable: bool = False, timer_slack: bool = True, helper_cpus=None) -> RtReport:
+    """Try each real-time measure for the calling thread; return what was granted and refused.
+    ``cpus``: pin the calling thread there and move the process's other threads off them (to
+    ``helper_cpus``, default the rest: see PLACEMENT above)."""
     report = RtReport()
+    try:
+        allowed = set(os.sched_getaffinity(0))  # before the pinning: what the process may use
+    except (OSError, AttributeError):
+        allowed = set()
     steps = (("sched_fifo", bool(priority), lambda: _sched_fifo(report, priority)),
              ("affinity", True, lambda: _affinity(report, cpus)),
+             ("isolation", True, lambda: _isolation(report, cpus, helper_cpus, allowed)),
              ("mlockall", lock_memory, lambda: _mlockall(report)),
              ("timer_slack", timer_slack, lambda: _timer_slack(report)),
              ("gc", gc_freeze, lambda: _gc(report, gc_disable)))

@@ -41,6 +41,7 @@ from plant_emulator.can_face.transport import PythonCanPort, SocketcandServer
 from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.faults import FaultError
 from plant_emulator.params import load_plant_params_or_report
+from plant_emulator.realtime import add_realtime_args, setup_face_realtime
 
 DEFAULT_PORT = 29536  # socketcand's usual port
 
@@ -189,6 +190,7 @@ def build_serve_parser() -> argparse.ArgumentParser:
                     help="0x6005.01 position step, nm (default: the plant's resolution)")
     ap.add_argument("--master-node-id", type=int, default=127, metavar="ID",
                     help="whose heartbeat the valves consume (default 127)")
+    add_realtime_args(ap)
     return ap
 
 
@@ -213,7 +215,8 @@ def serve_main(argv: Sequence[str]) -> int:
         return 2
     signal.signal(signal.SIGTERM, proc.stop)
     signal.signal(signal.SIGINT, proc.stop)
-    print(json.dumps({"event": "listening", **proc.info()}), flush=True)
+    rt = setup_face_realtime(args.rt_priority, args.cpus, args.lockstep)
+    print(json.dumps({"event": "listening", "rt": rt, **proc.info()}), flush=True)
     try:
         proc.run()
     finally:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import select
 import signal
 import socket
@@ -48,6 +47,7 @@ from plant_emulator.cli_args import EXIT_UNREACHABLE, add_plant_args
 from plant_emulator.faults import AXIS_KINDS, KINDS, FaultError, FaultState
 from plant_emulator.model import AxisPlant
 from plant_emulator.params import PlantParams, load_plant_params_or_report
+from plant_emulator.realtime import add_realtime_args, setup_face_realtime
 
 DEFAULT_PORT = 47100
 DEFAULT_WATCHDOG_MS = 20.0
@@ -494,8 +494,7 @@ def build_serve_parser() -> argparse.ArgumentParser:
                          f"(default {DEFAULT_WATCHDOG_MS:g})")
     ap.add_argument("--failsafe-current-mA", type=float, default=0.0, metavar="MA",
                     help="current of the valve's fail-safe spool position, mA (default 0)")
-    ap.add_argument("--rt-priority", type=int, default=70, metavar="N",
-                    help="SCHED_FIFO priority for the real-time mode, best effort (0: do not ask; default 70)")
+    add_realtime_args(ap)
     ap.add_argument("--peer", type=_hostport, default=None, metavar="HOST:PORT",
                     help="send SENSOR frames here from the start")
     return ap
@@ -575,19 +574,6 @@ def _status_main(argv: Sequence[str]) -> int:
     return 0
 
 
-def _realtime(priority: int) -> str:
-    """Best-effort SCHED_FIFO for the real-time emulator, so that on a loaded HIL computer its 1 ms
-    frames keep coming like a device's would (the daemon's loop thread runs at 80; 70 leaves it
-    ahead). Returns what was granted, for the "listening" line."""
-    if priority <= 0:
-        return "not asked"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:
-        return f"SCHED_FIFO {priority} refused: {err}"
-    return f"SCHED_FIFO {priority}"
-
-
 def serve_main(argv: Sequence[str]) -> int:
     args = build_serve_parser().parse_args(argv)
     params = load_plant_params_or_report(args.config, args.plant_set)
@@ -601,7 +587,7 @@ def serve_main(argv: Sequence[str]) -> int:
         return 2
     signal.signal(signal.SIGTERM, server.stop)
     signal.signal(signal.SIGINT, server.stop)
-    rt = _realtime(args.rt_priority) if not args.lockstep else "not asked (lockstep)"
+    rt = setup_face_realtime(args.rt_priority, args.cpus, args.lockstep)
     print(json.dumps({"event": "listening", "host": server.host, "port": server.port, "rt": rt, **server.info()}),
           flush=True)
     try:

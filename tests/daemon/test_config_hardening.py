@@ -142,6 +142,9 @@ def test_shipped_configs_pass(tmp_path, capsys):
     (['zenoh.connect=["tcp/127.0.0.1:99999"]'], "zenoh.connect"),
     (['zenoh.daemon_id="ABC"'], "zenoh.daemon_id"),
     (["loop.cpus=[-1]"], "loop.cpus.0"),
+    (["loop.helper_cpus=[0]"], "loop.helper_cpus"),  # with no loop.cpus to keep off
+    (["loop.cpus=[1]", "loop.helper_cpus=[0, 1]"], "loop.helper_cpus"),  # sharing the loop's CPU
+    (["loop.helper_cpus=[]"], "loop.helper_cpus"),
 ])
 def test_zenoh_and_loop_settings_start_up_would_refuse(capsys, sets, path):
     rc, lines = _check(capsys, *sets)

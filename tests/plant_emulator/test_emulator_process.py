@@ -303,3 +303,29 @@ def test_sigterm_is_a_clean_shutdown():
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(5) == 0
         assert '"event": "stopped"' in proc.stderr.read()
+
+
+# -- issue 13 item 2: both faces ask for SCHED_FIFO and their CPUs the same way ------------------------
+def _face(kind: str, **kw):
+    from plant_emulator.process import can_emulator_process, emulator_process
+
+    if kind == "udp":
+        return emulator_process(["x", "y"], seed=1, lockstep=kw["lockstep"], watchdog_ms=50.0,
+                                cpus=kw.get("cpus"))
+    extra = ["--cpus", ",".join(map(str, kw["cpus"]))] if kw.get("cpus") else []
+    return can_emulator_process(["x", "y"], seed=1, lockstep=kw["lockstep"], extra=extra)
+
+
+@pytest.mark.parametrize("kind", ["udp", "can"])
+def test_a_real_time_face_asks_for_fifo_and_is_pinned_where_told(kind):
+    import os
+
+    cpu = max(os.sched_getaffinity(0))
+    with _face(kind, lockstep=False, cpus=[cpu]) as emu:
+        rt = emu.info["rt"]
+        assert f"CPUs [{cpu}]" in rt and os.sched_getaffinity(emu.proc.pid) == {cpu}, rt
+        assert rt.startswith("SCHED_FIFO 70")
+        if "refused" not in rt.split(";")[0]:  # granted where the machine allows it (root here)
+            assert os.sched_getscheduler(emu.proc.pid) == os.SCHED_FIFO
+    with _face(kind, lockstep=True) as emu:
+        assert emu.info["rt"] == "not asked (lockstep)"  # no clock of its own: nothing to keep up with

@@ -3,6 +3,7 @@ parsing and real-time setup. Behaviour only: timing *figures* belong to ``python
 real-clock checks here use loose bounds that a noisy 2-core VM passes."""
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -251,8 +252,54 @@ def test_rt_setup_never_raises_and_reports_every_item():
             "print(json.dumps(setup_realtime(cpus={0}).as_dict()))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     items = json.loads(out.stdout)["items"]
-    assert [i["name"] for i in items] == ["sched_fifo", "affinity", "mlockall", "timer_slack", "gc"]
+    assert [i["name"] for i in items] == ["sched_fifo", "affinity", "isolation", "mlockall", "timer_slack", "gc"]
     assert all(i["detail"] for i in items)
+
+
+_PLACEMENT_CHILD = """
+import json, os, threading, time
+from daemon.timing.rt import setup_realtime
+cpus = sorted(os.sched_getaffinity(0))
+loop_cpu, rest = cpus[-1], set(cpus[:-1])
+started, stop = threading.Event(), threading.Event()
+later = {}
+def helper():  # alive before the loop's set-up; it starts a thread after it
+    started.set()
+    stop.wait(10)
+    t = threading.Thread(target=lambda: later.update(cpus=sorted(os.sched_getaffinity(0))))
+    t.start(); t.join()
+h = threading.Thread(target=helper); h.start(); started.wait(10)
+out = {}
+def loop():
+    r = setup_realtime(0, {loop_cpu}, lock_memory=False, gc_freeze=False, timer_slack=False)
+    out.update(items={i.name: (i.granted, i.detail) for i in r.items}, loop=sorted(os.sched_getaffinity(0)))
+t = threading.Thread(target=loop); t.start(); t.join()
+out["helper"] = sorted(os.sched_getaffinity(h.native_id))
+out["main"] = sorted(os.sched_getaffinity(0))
+stop.set(); h.join()
+out.update(later=later["cpus"], loop_cpu=loop_cpu, rest=sorted(rest))
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="placement needs two CPUs")
+def test_the_loop_is_pinned_and_every_other_thread_kept_off_its_cpu():
+    out = json.loads(subprocess.run([sys.executable, "-c", _PLACEMENT_CHILD], capture_output=True, text=True,
+                                    timeout=60, check=True).stdout)
+    assert out["items"]["affinity"][0] and out["loop"] == [out["loop_cpu"]]
+    assert out["items"]["isolation"][0], out["items"]["isolation"]
+    # the main thread, a helper alive before, and a thread that helper starts afterwards
+    assert out["main"] == out["helper"] == out["later"] == out["rest"]
+
+
+def test_isolation_with_no_cpu_left_says_so(monkeypatch):
+    monkeypatch.setattr(rt.os, "sched_setaffinity", lambda pid, cpus: None)
+    monkeypatch.setattr(rt.os, "sched_getaffinity", lambda pid: {0})
+    report = rt.setup_realtime(0, {0}, lock_memory=False, gc_freeze=False, timer_slack=False)
+    by = {i.name: i for i in report.items}
+    assert by["affinity"].granted and not by["isolation"].granted and by["isolation"].requested
+    assert "no CPU left for the other threads" in by["isolation"].detail
+    assert rt.helper_cpu_set({1}, None, {0, 1, 2}) == {0, 2} and rt.helper_cpu_set({1}, [1, 3]) == {3}
 
 
 def test_rt_refusals_are_reported_with_errno_text(monkeypatch):
