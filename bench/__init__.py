@@ -21,6 +21,7 @@ class BenchOptions:
     seconds: float = 20.0  # wall time budget of one benchmark
     busy_wait_s: float = 0.0
     as_json: bool = False
+    placement: bool = True  # pin the loop and the emulator apart where there are CPUs for it (bench/daemon.py)
 
 
 def benchmark(name: str, default: bool = True):

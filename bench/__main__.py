@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="wall time of each benchmark (default 20)")
     p.add_argument("--busy-wait-us", type=float, default=0.0, help="busy-wait tail of the loop clock")
     p.add_argument("--json", action="store_true", help="print one JSON object {name: figures}")
+    p.add_argument("--no-placement", dest="placement", action="store_false",
+                   help="loop-emulator: leave the loop, the emulator and cyclictest unpinned")
     args = p.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHMARKS]
     if unknown:
@@ -56,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     names = args.names or list(DEFAULTS)
     if {"latency", "loop-idle", "loop-emulator"} & set(names):
         ensure_cyclictest()
-    opts = BenchOptions(seconds=args.seconds, busy_wait_s=args.busy_wait_us * 1e-6, as_json=args.json)
+    opts = BenchOptions(seconds=args.seconds, busy_wait_s=args.busy_wait_us * 1e-6, as_json=args.json,
+                        placement=args.placement)
     results = {}
     for name in names:
         if not args.json:

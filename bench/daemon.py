@@ -5,7 +5,11 @@
   cyclictest; nothing else runs.
 * ``loop-emulator``: the whole daemon loop (``ControlLoop`` through the ``emulator`` backend, two
   axes enabled and holding) with the plant emulator process running in real time beside it,
-  alternating with cyclictest while that emulator keeps running (so both see its load).
+  alternating with cyclictest while that emulator keeps running (so both see its load). Placed as
+  docs/realtime.md says, best effort: on a machine with two CPUs or more the loop thread is pinned
+  to the last one (``loop.cpus``; the daemon's other threads are moved off it), the emulator to the
+  others, and cyclictest runs on the loop's CPU (``-a``); ``--no-placement`` leaves every thread
+  where the scheduler puts it (the figures before issue 13). Ends with the issue's goals.
 * ``soak`` (by name only, ``--seconds 600``): daemon and emulator as processes, a move every
   second, RSS at start and end, faults, lost samples.
 """
@@ -58,8 +62,44 @@ def loop_idle(opts: BenchOptions) -> dict:
     return _report(result, opts, "two-axis control step as the compute, machine otherwise idle")
 
 
+def placement(cpus: set[int]) -> tuple[int, list[int]] | None:
+    """(the loop's CPU, everyone else's) on a machine with CPUs to spare: the last CPU for the loop
+    (CPU 0 takes most interrupts and housekeeping where nothing is isolated), the rest for the
+    others. None with a single CPU."""
+    if len(cpus) < 2:
+        return None
+    loop_cpu = max(cpus)
+    return loop_cpu, sorted(cpus - {loop_cpu})
+
+
+def goals(result: dict) -> dict:
+    """Issue 13's goals for this run: wake p99 / cyclictest's <= 1.05, overrun rate no worse than
+    cyclictest's, compute p99 <= 100 us (two axes, UDP backend)."""
+    q = result.get("ratios") or {}
+    ours = result["ours"]
+    return {"wake_p99_ratio": q.get("p99"), "wake_p99_ratio_goal": 1.05,
+            "overrun_rate_ours": ours["overruns"] / max(1, ours["ticks"]),
+            "overrun_rate_cyclictest": (result["cyclictest"]["overruns"] / max(1, result["cyclictest"]["ticks"])
+                                        if result.get("cyclictest") else None),
+            "compute_p99_us": ours["compute_time_us"]["p99_us"], "compute_p99_goal_us": 100.0}
+
+
+def _format_goals(g: dict) -> str:
+    def fmt(v, spec):
+        return "n/a" if v is None else format(v, spec)
+
+    ok = lambda good: "met" if good else "NOT met"  # noqa: E731
+    r, c = g["wake_p99_ratio"], g["overrun_rate_cyclictest"]
+    return (f"goals: wake p99 / cyclictest p99 {fmt(r, '.2f')} (<= 1.05: {ok(r is not None and r <= 1.05)}); "
+            f"overrun rate {fmt(g['overrun_rate_ours'], '.4f')} vs cyclictest {fmt(c, '.4f')} "
+            f"({ok(c is not None and g['overrun_rate_ours'] <= c)}); compute p99 {g['compute_p99_us']:.0f} us "
+            f"(<= 100: {ok(g['compute_p99_us'] <= 100.0)})")
+
+
 @benchmark("loop-emulator")
 def loop_emulator(opts: BenchOptions) -> dict:
+    import os
+
     from daemon.config import load_config
     from daemon.runtime.daemon import Daemon
     from daemon.timing.latency_check import compare_with_cyclictest
@@ -67,14 +107,20 @@ def loop_emulator(opts: BenchOptions) -> dict:
     from plant_emulator.process import emulator_process
 
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads
-    with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0) as emu:
+    place = placement(set(os.sched_getaffinity(0))) if opts.placement else None
+    loop_cpu, others = place if place is not None else (None, None)
+    rt_reports: list = []
+    with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0, cpus=others) as emu:
         def run_slice(slice_s: float):
-            cfg = load_config(None, ["hal.backend=emulator", f"hal.options.port={emu.port}",
-                                     f"loop.busy_wait_s={opts.busy_wait_s}"])
+            sets = ["hal.backend=emulator", f"hal.options.port={emu.port}", f"loop.busy_wait_s={opts.busy_wait_s}"]
+            if loop_cpu is not None:
+                sets.append(f"loop.cpus=[{loop_cpu}]")
+            cfg = load_config(None, sets)
             d = Daemon(cfg)
             d.open()
             try:
                 d.start_loop(until_s=slice_s)
+                rt_reports.append(d.rt_report)
                 t_end = time.monotonic() + slice_s + 5.0
                 while d.loop.t_s < 0.05 and time.monotonic() < t_end:
                     time.sleep(0.005)
@@ -87,10 +133,21 @@ def loop_emulator(opts: BenchOptions) -> dict:
             finally:
                 d.close()
 
-        result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=opts.busy_wait_s, run_slice=run_slice)
+        result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=opts.busy_wait_s, run_slice=run_slice,
+                                         cpu=loop_cpu)
         result["emulator"] = {"rt": emu.info.get("rt")}
-    return _report(result, opts,
-                   "the daemon loop (2 axes enabled, emulator backend), emulator process in real time beside")
+    if rt_reports and rt_reports[-1] is not None:
+        result["rt"] = rt_reports[-1].as_dict()  # the loop thread's set-up in the last slice
+    result["placement"] = ({"loop_cpu": loop_cpu, "emulator_and_other_threads_cpus": others}
+                           if place is not None else None)
+    result["goals"] = goals(result)
+    where = (f"loop on CPU {loop_cpu}, emulator and the other threads on {others}, cyclictest on {loop_cpu}"
+             if place is not None else "no placement")
+    _report(result, opts, "the daemon loop (2 axes enabled, emulator backend), emulator process in real time "
+                          f"beside; {where}")
+    if not opts.as_json:
+        print(_format_goals(result["goals"]), flush=True)
+    return result
 
 
 def _rss_kib(pid: int) -> int:

@@ -14,7 +14,8 @@ Definitions, identical for both tools:
 
 cyclictest runs with one thread, the same interval, ``-m`` (mlockall), ``-p`` (SCHED_FIFO) when
 allowed, and ``--default-system`` so that it does not lower /dev/cpu_dma_latency for itself only
-(our slices would not get that help, and the ratio would be skewed).
+(our slices would not get that help, and the ratio would be skewed). With ``cpu`` it is pinned
+there (``-a``): where our loop thread is pinned (``loop.cpus``), so both wake on the same CPU.
 """
 
 from __future__ import annotations
@@ -127,12 +128,13 @@ def parse_cyclictest_histogram(text: str) -> LatencyHistogram:
     return hist
 
 
-def _cyclictest_hist(seconds: float, period_us: int, priority: int | None) -> tuple[LatencyHistogram, dict] | None:
+def _cyclictest_hist(seconds: float, period_us: int, priority: int | None,
+                     cpu: int | None = None) -> tuple[LatencyHistogram, dict] | None:
     if not cyclictest_available():
         return None
     loops = max(1, int(round(seconds * 1e6 / period_us)))
     base = ["cyclictest", "-t1", f"-i{period_us}", f"-l{loops}", "-m", "-q", f"-h{CYCLICTEST_HIST_US}",
-            "--default-system"]
+            "--default-system"] + ([f"-a{cpu}"] if cpu is not None else [])
     tries = ([base + [f"-p{priority}"]] if priority else []) + [base]
     notes: list[str] = []
     for cmd in tries:
@@ -170,13 +172,13 @@ def _ratio(ours: float, theirs: float) -> float | None:
 
 
 def compare_with_cyclictest(seconds: float, period_s: float = 0.001, rounds: int = 4, busy_wait_s: float = 0.0,
-                            compute=None, priority: int | None = 80, run_slice=None) -> dict:
+                            compute=None, priority: int | None = 80, run_slice=None, cpu: int | None = None) -> dict:
     """Alternate our loop and cyclictest in ``rounds`` x 2 slices of seconds / (2 rounds) each, who
     goes first alternating, so the total wall time is ``seconds`` and each tool gets half of it.
 
     ``run_slice(slice_s)`` replaces our bare clock loop (e.g. the whole daemon loop through a HAL);
     it returns anything with a clock's ``wake_latency``, ``compute_time``, ``overruns`` and
-    ``skipped_deadlines``."""
+    ``skipped_deadlines``. ``cpu``: cyclictest's CPU (``-a``), the one our loop thread is pinned to."""
     slice_s = seconds / (2 * rounds)
     period_us = int(round(period_s * 1e6))
     wake, comp = LatencyHistogram(), LatencyHistogram()
@@ -193,7 +195,7 @@ def compare_with_cyclictest(seconds: float, period_s: float = 0.001, rounds: int
                 clock_overruns += c.overruns
                 skipped += c.skipped_deadlines
             elif have_cyclictest:
-                got = _cyclictest_hist(slice_s, period_us, priority)
+                got = _cyclictest_hist(slice_s, period_us, priority, cpu)
                 if got is None:
                     raise RuntimeError("cyclictest is no longer installed")
                 h, info = got
