@@ -120,6 +120,7 @@ _PLANT_TEXT = {0: "", wire.ST_VALVE_STUCK: "valve spool stuck", wire.ST_SUPPLY_L
                _PLANT_BITS: "valve spool stuck; supply pressure lost"}
 _ST_POSITION_VALID, _ST_P_HEAD_VALID = wire.ST_POSITION_VALID, wire.ST_P_HEAD_VALID
 _ST_P_ROD_VALID, _ST_VALVE_FAILSAFE = wire.ST_P_ROD_VALID, wire.ST_VALVE_FAILSAFE
+_MAGIC, _WIRE_VERSION, _SENSOR, _SENSOR_EPOCH = wire.MAGIC, wire.WIRE_VERSION, wire.SENSOR, wire.SENSOR_EPOCH
 _FIONREAD = termios.FIONREAD  # SIOCINQ on a UDP socket: the size of the next datagram, 0 when none
 
 
@@ -283,24 +284,21 @@ class EmulatorBackend(hal.HalBackend):
             raise HalLinkError(f"emulator link error: {err}") from None
         if n == self._sensor_size:  # the steady case: one SENSOR frame of our axes, one unpack
             f = self._sensor_unpack(rx)
-            if f[0] == wire.MAGIC and f[1] == wire.WIRE_VERSION and f[2] == wire.SENSOR and f[3] == self._n_axes:
-                self._take_sensor(f)
+            if f[0] == _MAGIC and f[1] == _WIRE_VERSION and f[2] == _SENSOR and f[3] == self._n_axes:
+                seq = f[5]
+                if f[_SENSOR_EPOCH] != self.peer_epoch:
+                    self._peer_restarted(f[_SENSOR_EPOCH])
+                elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
+                    self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
+                    return True
+                self._last_seq = seq
+                self._best = f
+                self._have_best = True
+                self._last_rx_s = time.monotonic()
+                self.counters["frames"] += 1
                 return True
         self._take_other(rx, n)
         return True
-
-    def _take_sensor(self, f: tuple) -> None:
-        seq = f[5]
-        if f[wire.SENSOR_EPOCH] != self.peer_epoch:
-            self._peer_restarted(f[wire.SENSOR_EPOCH])
-        elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
-            self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
-            return
-        self._last_seq = seq
-        self._best = f
-        self._have_best = True
-        self._last_rx_s = time.monotonic()
-        self.counters["frames"] += 1
 
     def _take_other(self, rx: bytearray, n: int) -> None:
         """Anything but a well-formed SENSOR frame of our axis count: validated in full."""
@@ -410,7 +408,8 @@ class EmulatorBackend(hal.HalBackend):
 
     # -- the tick ----------------------------------------------------------------------------------
     def read(self) -> Sequence[SensorSample]:
-        self._require_open()
+        if not self.is_open:
+            self._require_open()
         self._drain()
         if not self._have_best and not self.lockstep and time.monotonic() - self._last_rx_s > self._overdue_s:
             self._probe()  # a frame overdue: what FIONREAD cannot tell (an empty datagram, an error)
@@ -426,7 +425,8 @@ class EmulatorBackend(hal.HalBackend):
         return self._samples
 
     def write(self, commands: Sequence[ValveCommand]) -> None:
-        self._require_open()
+        if not self.is_open:
+            self._require_open()
         if len(commands) != len(self.axes):
             raise HalConfigError(f"emulator backend: {len(commands)} commands for {len(self.axes)} axes")
         cw = self._cw
