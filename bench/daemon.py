@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 from bench import BenchOptions, benchmark
@@ -110,6 +111,7 @@ def loop_emulator(opts: BenchOptions) -> dict:
     place = placement(set(os.sched_getaffinity(0))) if opts.placement else None
     loop_cpu, others = place if place is not None else (None, None)
     rt_reports: list = []
+    blocks = {"blocks": 0, "ticks": 0}
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0, cpus=others) as emu:
         def run_slice(slice_s: float):
             sets = ["hal.backend=emulator", f"hal.options.port={emu.port}", f"loop.busy_wait_s={opts.busy_wait_s}"]
@@ -125,6 +127,16 @@ def loop_emulator(opts: BenchOptions) -> dict:
                 while d.loop.t_s < 0.05 and time.monotonic() < t_end:
                     time.sleep(0.005)
                 d.command("enable")
+                # Blocks the process holds, over the middle of the slice: the loop thread is the only
+                # one that runs (this thread sleeps, the emulator is another process).
+                while d.loop.t_s < 0.2 * slice_s and time.monotonic() < t_end:
+                    time.sleep(0.005)
+                b0, k0 = sys.getallocatedblocks(), d.loop.tick_count
+                while d.loop.t_s < 0.8 * slice_s and time.monotonic() < t_end:
+                    time.sleep(0.005)
+                b1, k1 = sys.getallocatedblocks(), d.loop.tick_count
+                blocks["blocks"] += b1 - b0
+                blocks["ticks"] += k1 - k0
                 d._thread.join(slice_s + 5.0)
                 faults = d.active_faults()
                 if faults:
@@ -136,6 +148,7 @@ def loop_emulator(opts: BenchOptions) -> dict:
         result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=opts.busy_wait_s, run_slice=run_slice,
                                          cpu=loop_cpu)
         result["emulator"] = {"rt": emu.info.get("rt")}
+    result["allocated_blocks"] = dict(blocks, per_tick=blocks["blocks"] / max(1, blocks["ticks"]))
     if rt_reports and rt_reports[-1] is not None:
         result["rt"] = rt_reports[-1].as_dict()  # the loop thread's set-up in the last slice
     result["placement"] = ({"loop_cpu": loop_cpu, "emulator_and_other_threads_cpus": others}
@@ -146,6 +159,9 @@ def loop_emulator(opts: BenchOptions) -> dict:
     _report(result, opts, "the daemon loop (2 axes enabled, emulator backend), emulator process in real time "
                           f"beside; {where}")
     if not opts.as_json:
+        a = result["allocated_blocks"]
+        print(f"allocated blocks (sys.getallocatedblocks, the middle 60 % of each slice): {a['blocks']:+d} over "
+              f"{a['ticks']} ticks, {a['per_tick']:.4f} per tick (goal 0)", flush=True)
         print(_format_goals(result["goals"]), flush=True)
     return result
 

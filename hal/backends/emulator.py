@@ -362,10 +362,10 @@ class EmulatorBackend(hal.HalBackend):
             s.position_m = off_m + pos * res_m
             s.p_head_Pa = (ph - zero) * pa_per_count
             s.p_rod_Pa = (pr - zero) * pa_per_count
-            s.position_valid = st & _ST_POSITION_VALID != 0
-            s.p_head_valid = st & _ST_P_HEAD_VALID != 0
-            s.p_rod_valid = st & _ST_P_ROD_VALID != 0
-            s.valve_failsafe = st & _ST_VALVE_FAILSAFE != 0
+            s.position_valid = (st & _ST_POSITION_VALID) != 0
+            s.p_head_valid = (st & _ST_P_HEAD_VALID) != 0
+            s.p_rod_valid = (st & _ST_P_ROD_VALID) != 0
+            s.valve_failsafe = (st & _ST_VALVE_FAILSAFE) != 0
             status[k] = st
             faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
 
