@@ -9,7 +9,9 @@
   docs/realtime.md says, best effort: on a machine with two CPUs or more the loop thread is pinned
   to the last one (``loop.cpus``; the daemon's other threads are moved off it), the emulator to the
   others, and cyclictest runs on the loop's CPU (``-a``); ``--no-placement`` leaves every thread
-  where the scheduler puts it (the figures before issue 13). Ends with the issue's goals.
+  where the scheduler puts it (the figures before issue 13). Ends with the issue's goals. On the
+  shared 2-CPU VM the emulator, pinned alone to CPU 0, was starved into ``sensor_stale`` in 3 of 6
+  placed runs (docs/realtime.md, figures): a fault in a slice is printed, not hidden.
 * ``soak`` (by name only, ``--seconds 600``): daemon and emulator as processes, a move every
   second, RSS at start and end, faults, lost samples.
 """
