@@ -22,6 +22,7 @@ class BenchOptions:
     busy_wait_s: float = 0.0
     as_json: bool = False
     placement: bool = True  # pin the loop and the emulator apart where there are CPUs for it (bench/daemon.py)
+    tick_socket: bool = True  # the emulator backend's tick I/O through TickSocket (hal/backends/tick_socket.py)
 
 
 def benchmark(name: str, default: bool = True):

@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print one JSON object {name: figures}")
     p.add_argument("--no-placement", dest="placement", action="store_false",
                    help="loop-emulator: leave the loop, the emulator and cyclictest unpinned")
+    p.add_argument("--socket-methods", dest="tick_socket", action="store_false",
+                   help="loop-emulator: the emulator backend's tick I/O through the socket methods, not TickSocket")
     args = p.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHMARKS]
     if unknown:
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     if {"latency", "loop-idle", "loop-emulator"} & set(names):
         ensure_cyclictest()
     opts = BenchOptions(seconds=args.seconds, busy_wait_s=args.busy_wait_us * 1e-6, as_json=args.json,
-                        placement=args.placement)
+                        placement=args.placement, tick_socket=args.tick_socket)
     results = {}
     for name in names:
         if not args.json:

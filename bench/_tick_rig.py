@@ -23,6 +23,7 @@ from daemon.config import DaemonConfig, load_config
 from daemon.runtime.loop import ControlLoop
 from daemon.runtime.mailbox import Command, CommandKind
 from daemon.timing.clock import LockstepClock
+from hal.backends.emulator import EmulatorBackend
 from plant_emulator.params import load_plant_params
 from plant_emulator.udp_face.server import EmulatorServer
 
@@ -33,7 +34,9 @@ class TickRig:
     """``rig.step()`` = one SENSOR frame in, one ``ControlLoop.tick``, its COMMAND taken."""
 
     def __init__(self, axes: Sequence[str] = ("x", "y"), start_m: float = 0.15,
-                 cfg: DaemonConfig | None = None) -> None:
+                 cfg: DaemonConfig | None = None, tick_socket: bool = True) -> None:
+        """``tick_socket``: the backend's tick I/O through ``TickSocket`` (its default where
+        available) or through the socket's own methods (``EmulatorBackend.use_tick_socket``)."""
         self.cfg = cfg or load_config(None, ["hal.backend=emulator"])
         self.axes = tuple(axes)
         self.server = EmulatorServer(load_plant_params(), self.axes, "127.0.0.1", 0, lockstep=False,
@@ -41,11 +44,14 @@ class TickRig:
         # The real server answers the backend's handshake, then leaves the socket to the rig.
         th = threading.Thread(target=self.server.run, name="rig-emulator", daemon=True)
         th.start()
+        saved = EmulatorBackend.use_tick_socket
+        EmulatorBackend.use_tick_socket = tick_socket
         try:
             self.backend = hal.open_backend("emulator", list(self.axes),
                                             {"port": self.server.port, "timeout_ms": 1000.0},
                                             self.cfg.sample_period_s)
         finally:
+            EmulatorBackend.use_tick_socket = saved
             self.server.stop()
             th.join(5.0)
         peer = self.server.peer
@@ -213,3 +219,43 @@ def tick_exceptions(rig: TickRig, ticks: int = 1_000, no_frame_every: int = 0) -
     finally:
         b._overdue_s = overdue_s
     return seen
+
+
+def tick_gil_handoffs(rig: TickRig, ticks: int = 100, switch_interval_s: float = 0.02) -> int:
+    """In how many of ``ticks`` ticks another thread ran Python: one that waits for the GIL all
+    through each tick (it spins, counting, whenever it holds it). A tick that releases the GIL (any
+    ``socket`` method, ``fcntl.ioctl``) hands it over there and then; one that keeps it lets the
+    other in only when its switch interval runs out, 20 ms here, far longer than a tick."""
+    import sys
+
+    count = [0]
+    go, stop = threading.Event(), threading.Event()
+
+    def spinner() -> None:
+        while not stop.is_set():
+            go.wait(1.0)
+            while go.is_set():
+                count[0] += 1
+
+    old = sys.getswitchinterval()
+    th = threading.Thread(target=spinner, name="rig-spinner", daemon=True)
+    th.start()
+    sys.setswitchinterval(switch_interval_s)
+    handed = 0
+    try:
+        for _ in range(ticks):
+            rig.send_frame()
+            go.set()
+            time.sleep(0.001)  # the spinner takes the GIL; when we want it back it waits for it
+            c0 = count[0]
+            rig.loop.tick(rig.clock.wait_next())
+            if count[0] != c0:
+                handed += 1
+            go.clear()
+            rig.after_tick()
+    finally:
+        sys.setswitchinterval(old)
+        stop.set()
+        go.clear()
+        th.join(5.0)
+    return handed

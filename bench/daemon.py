@@ -107,8 +107,10 @@ def loop_emulator(opts: BenchOptions) -> dict:
     from daemon.runtime.daemon import Daemon
     from daemon.timing.latency_check import compare_with_cyclictest
     from daemon.timing.rt import setup_helper_threads
+    from hal.backends.emulator import EmulatorBackend
     from plant_emulator.process import emulator_process
 
+    EmulatorBackend.use_tick_socket = opts.tick_socket  # this process's backends only
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads
     place = placement(set(os.sched_getaffinity(0))) if opts.placement else None
     loop_cpu, others = place if place is not None else (None, None)

@@ -11,6 +11,8 @@
   whole ``tick``; median and p99 of the quietest of 5 rounds of 2000 ticks (the smallest median:
   the VM's other load only ever adds). The real loop wakes with cold caches after a 1 ms sleep:
   ``loop-emulator``'s compute time is what it pays there.
+* ``gil``: in how many of 200 ticks a thread that waits for the GIL got it inside the tick
+  (``tick_gil_handoffs``), through ``TickSocket`` and through the socket methods.
 * ``allocation``: ``tick_allocations`` over 10 000 ticks (net blocks left allocated, per tick; the
   transient high-water mark of one tick; objects left in reference cycles) and ``tick_exceptions``
   over 1000 ticks, every fourth without a frame.
@@ -166,10 +168,10 @@ def _sections(rig, rounds: int = 5, ticks: int = 2000) -> dict[str, dict[str, fl
 
 
 def run() -> dict:
-    from bench._tick_rig import TickRig, tick_allocations, tick_exceptions
+    from bench._tick_rig import TickRig, tick_allocations, tick_exceptions, tick_gil_handoffs
 
     out: dict = {"receive": _receive_figures()}
-    with TickRig() as rig:
+    with TickRig(tick_socket=True) as rig:
         rig.enable()
         rig.move([0.18, 0.12], duration_s=8.0)
         out["sections"] = _sections(rig)
@@ -181,6 +183,11 @@ def run() -> dict:
                              "largest_line_growth": alloc["growth"][:3], "unreachable": alloc["unreachable"],
                              "transient_peak_bytes": alloc["peak_bytes"], "exceptions_in_1000_ticks": len(exc),
                              "faults": rig.faults()}
+        out["gil_handoffs_in_200_ticks"] = {"tick_socket": tick_gil_handoffs(rig, 200)}
+    with TickRig(tick_socket=False) as rig:  # the socket methods: FIONREAD + recv_into, send
+        rig.enable()
+        out["sections_socket_methods"] = _sections(rig, rounds=3)
+        out["gil_handoffs_in_200_ticks"]["socket_methods"] = tick_gil_handoffs(rig, 200)
     return out
 
 
@@ -188,9 +195,16 @@ def format_report(r: dict) -> str:
     rx = r["receive"]
     lines = ["receive syscalls, loopback UDP, best of 20 x 200 (us): "
              + "  ".join(f"{k.removesuffix('_us')} {v:.2f}" for k, v in rx.items())]
-    lines.append("tick sections, emulator backend real-time, hot (quietest of 5 x 2000 ticks):")
+    lines.append("tick sections, emulator backend real-time, hot (quietest of 5 x 2000 ticks; TickSocket, "
+                 "and in brackets the socket methods, quietest of 3):")
+    other = r["sections_socket_methods"]
     for name, fig in r["sections"].items():
-        lines.append(f"  {name:<8} median {fig['median_us']:6.2f} us   p99 {fig['p99_us']:7.2f} us")
+        o = other[name]
+        lines.append(f"  {name:<8} median {fig['median_us']:6.2f} us ({o['median_us']:6.2f})   "
+                     f"p99 {fig['p99_us']:7.2f} us ({o['p99_us']:7.2f})")
+    g = r["gil_handoffs_in_200_ticks"]
+    lines.append(f"ticks in which a thread waiting for the GIL got it (of 200): TickSocket {g['tick_socket']}, "
+                 f"socket methods {g['socket_methods']}")
     a = r["allocation"]
     lines.append(f"allocation over {a['ticks']} ticks: net {a['net_blocks']} blocks ({a['blocks_per_tick']:.4f} per "
                  f"tick), cycles {a['unreachable']}, one tick's transient peak {a['transient_peak_bytes']} B; "

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import errno
 import fcntl
 import itertools
 import select
@@ -39,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 import hal
 from hal import wire
+from hal.backends.tick_socket import TickSocket
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalLinkError, HalOpenError, HalOptionsError
 from hal.options import option_errors
@@ -126,6 +128,11 @@ _FIONREAD = termios.FIONREAD  # SIOCINQ on a UDP socket: the size of the next da
 
 class EmulatorBackend(hal.HalBackend):
     name: ClassVar[str] = "emulator"
+    #: The tick's receive and send through ``TickSocket`` (GIL held, one syscall each) where it is
+    #: available; False: the socket's own methods (FIONREAD + ``recv_into``, ``send``). Tests run both.
+    use_tick_socket: ClassVar[bool] = True
+    #: Datagrams one ``TickSocket.receive()`` takes at most (more waiting: it is called again).
+    TICK_BUFFERS: ClassVar[int] = 8
 
     @classmethod
     def spawns_for(cls, options: Mapping[str, Any]) -> bool:
@@ -170,6 +177,7 @@ class EmulatorBackend(hal.HalBackend):
         # FIONREAD's answer: the size of the next waiting datagram, 0 when none (see ``_drain``).
         self._pending = array.array("i", [0])
         self._fd = -1
+        self._tick: TickSocket | None = None
         # A frame overdue by this much makes ``read()`` try one receive regardless (``_probe``).
         self._overdue_s = 2.0 * self.sample_period_s
         self._last_seq: int | None = None
@@ -203,6 +211,8 @@ class EmulatorBackend(hal.HalBackend):
             raise HalOpenError(f"emulator backend: cannot reach {self.host}:{self.port}: {err}") from None
         self._sock = s
         self._fd = s.fileno()
+        if self.use_tick_socket and TickSocket.available():
+            self._tick = TickSocket(self._fd, self.TICK_BUFFERS, wire.MAX_DATAGRAM, self._cw.buf)
         try:
             info = self._control("info")
         except HalLinkError as err:
@@ -234,6 +244,7 @@ class EmulatorBackend(hal.HalBackend):
 
     def _drop_socket(self) -> None:
         if self._sock is not None:
+            self._tick = None
             self._sock.close()
             self._sock = None
 
@@ -249,7 +260,14 @@ class EmulatorBackend(hal.HalBackend):
         0.27 us, a receive 0.33 us, the raising receive 0.76 us; one ``recvmmsg`` through ctypes
         (one syscall for the lot) 0.95 us, dearer than ioctl + receive + ioctl. A zero-length
         datagram also reads as 0; ``_probe`` takes it when a frame is overdue (it would otherwise
-        hold every frame behind it back)."""
+        hold every frame behind it back).
+
+        With ``TickSocket`` (the default where it is available) it is one ``recvmmsg`` for every
+        waiting datagram, with the GIL held (see hal/backends/tick_socket.py): no FIONREAD, and a
+        zero-length datagram is just a datagram of length 0."""
+        tick = self._tick
+        if tick is not None:
+            return self._drain_tick(tick)
         ioctl, fd, pending = fcntl.ioctl, self._fd, self._pending
         taken = 0
         while True:
@@ -261,6 +279,25 @@ class EmulatorBackend(hal.HalBackend):
                 return taken
             self._receive()
             taken += 1
+
+    def _drain_tick(self, tick: TickSocket) -> int:
+        taken = 0
+        while True:
+            try:
+                n = tick.receive()
+            except OSError as err:
+                raise self._link_error(err) from None
+            bufs = tick.buffers
+            for i in range(n):
+                self._take(bufs[i], tick.length(i))
+            taken += n
+            if n < tick.count:
+                return taken
+
+    def _link_error(self, err: OSError) -> HalLinkError:
+        if err.errno == errno.ECONNREFUSED:
+            return HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)")
+        return HalLinkError(f"emulator link error: {err}")
 
     def _probe(self) -> None:
         """One receive whatever FIONREAD said, then the rest: off the steady path (a frame overdue,
@@ -278,10 +315,13 @@ class EmulatorBackend(hal.HalBackend):
             n = sock.recv_into(rx)
         except (BlockingIOError, InterruptedError):
             return False
-        except ConnectionRefusedError:
-            raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
         except OSError as err:
-            raise HalLinkError(f"emulator link error: {err}") from None
+            raise self._link_error(err) from None
+        self._take(rx, n)
+        return True
+
+    def _take(self, rx: bytearray, n: int) -> None:
+        """Take one received datagram of ``n`` bytes in ``rx``."""
         if n == self._sensor_size:  # the steady case: one SENSOR frame of our axes, one unpack
             f = self._sensor_unpack(rx)
             if f[0] == _MAGIC and f[1] == _WIRE_VERSION and f[2] == _SENSOR and f[3] == self._n_axes:
@@ -290,15 +330,14 @@ class EmulatorBackend(hal.HalBackend):
                     self._peer_restarted(f[_SENSOR_EPOCH])
                 elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
                     self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
-                    return True
+                    return
                 self._last_seq = seq
                 self._best = f
                 self._have_best = True
                 self._last_rx_s = time.monotonic()
                 self.counters["frames"] += 1
-                return True
+                return
         self._take_other(rx, n)
-        return True
 
     def _take_other(self, rx: bytearray, n: int) -> None:
         """Anything but a well-formed SENSOR frame of our axis count: validated in full."""
@@ -411,7 +450,8 @@ class EmulatorBackend(hal.HalBackend):
         if not self.is_open:
             self._require_open()
         self._drain()
-        if not self._have_best and not self.lockstep and time.monotonic() - self._last_rx_s > self._overdue_s:
+        if (not self._have_best and self._tick is None and not self.lockstep
+                and time.monotonic() - self._last_rx_s > self._overdue_s):
             self._probe()  # a frame overdue: what FIONREAD cannot tell (an empty datagram, an error)
         if self._restart_text:
             text, self._restart_text = self._restart_text, ""
@@ -448,14 +488,16 @@ class EmulatorBackend(hal.HalBackend):
     def _send_command(self, hflags: int) -> None:
         self._cmd_seq = (self._cmd_seq + 1) & wire.U32_MASK
         view = self._cw.head(self._cmd_seq, time.monotonic_ns(), hflags)
-        sock = self._sock
-        assert sock is not None
+        tick = self._tick
         try:
-            sock.send(view)
-        except ConnectionRefusedError:
-            raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
+            if tick is not None:
+                tick.send()  # the COMMAND writer's buffer, just packed; the GIL held
+            else:
+                sock = self._sock
+                assert sock is not None
+                sock.send(view)
         except OSError as err:
-            raise HalLinkError(f"emulator link error: {err}") from None
+            raise self._link_error(err) from None
 
     def safe(self) -> None:
         """Zero current, enable cleared. Lockstep: latched without advancing time. Never raises."""

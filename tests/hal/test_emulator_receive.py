@@ -1,6 +1,7 @@
-"""The ``emulator`` backend's receive path in real time (hal/backends/emulator.py ``_drain``):
-the newest of several waiting frames is the one read, and a datagram that FIONREAD cannot tell
-from none (zero bytes) does not hold back the frames behind it."""
+"""The ``emulator`` backend's receive path in real time (hal/backends/emulator.py ``_drain``), both
+ways (``TickSocket``'s ``recvmmsg``, the socket's FIONREAD + ``recv_into``): the newest of several
+waiting frames is the one read, a zero-length datagram (FIONREAD cannot tell it from none) does not
+hold back the frames behind it, and more frames waiting than one ``recvmmsg`` takes are all read."""
 
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ from bench._tick_rig import TickRig
 pytestmark = pytest.mark.timeout(60)
 
 
-@pytest.fixture
-def rig():
-    with TickRig() as r:
+@pytest.fixture(params=[True, False], ids=["tick_socket", "socket_methods"])
+def rig(request):
+    with TickRig(tick_socket=request.param) as r:
         r.enable()
         yield r
 
@@ -40,3 +41,12 @@ def test_an_empty_datagram_does_not_hold_back_the_frames_behind_it(rig):
     assert b.counters["frames"] == frames + 1 and rig.loop.slots[0].sample.seq == rig.seq
     rig.step()
     assert rig.faults() == [0, 0] and rig.loop.slots[0].sample.seq == rig.seq
+
+
+def test_more_frames_than_one_receive_takes_are_all_read(rig):
+    n = rig.backend.TICK_BUFFERS * 2 + 3  # three calls of recvmmsg
+    for _ in range(n):
+        rig.send_frame()
+    frames = rig.backend.counters["frames"]
+    rig.loop.tick(rig.clock.wait_next())
+    assert rig.backend.counters["frames"] == frames + n and rig.loop.slots[0].sample.seq == rig.seq

@@ -1,5 +1,6 @@
 """What one tick costs beyond its arithmetic (issue 13): no allocation that outlives it, no reference
-cycle, no exception raised on a steady tick, an empty socket included.
+cycle, no exception raised on a steady tick, an empty socket included, and (through ``TickSocket``)
+no moment inside the tick where another thread can take the GIL.
 
 The tick runs on the ``emulator`` backend in real-time mode against the emulator's own socket,
 stepped by hand (``bench/_tick_rig.py``): the backend's receive path, the control step and
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench._tick_rig import TickRig, tick_allocations, tick_exceptions
+from bench._tick_rig import TickRig, tick_allocations, tick_exceptions, tick_gil_handoffs
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -25,10 +26,12 @@ LINE_GROWTH_BLOCKS = TICKS // 1000
 NET_GROWTH_BLOCKS = TICKS // 200
 
 
-@pytest.fixture(scope="module")
-def rig():
-    with TickRig() as r:
+# Both receive/send paths of the emulator backend: TickSocket (the default) and the socket methods.
+@pytest.fixture(scope="module", params=[True, False], ids=["tick_socket", "socket_methods"])
+def rig(request):
+    with TickRig(tick_socket=request.param) as r:
         r.enable()
+        assert (r.backend._tick is not None) == request.param
         yield r
 
 
@@ -51,3 +54,14 @@ def test_a_tick_raises_no_exception_with_a_frame_or_without(rig):
     seen = tick_exceptions(rig, 400, no_frame_every=4)
     assert rig.faults() == [0, 0]
     assert not seen, f"{len(seen)} exceptions in 400 ticks, first: " + "; ".join(sorted(set(seen))[:5])
+
+
+def test_a_tick_through_the_tick_socket_never_hands_the_gil_over():
+    # A thread waits for the GIL all through every tick: a tick that released it (a socket method,
+    # an ioctl) would let it run there. Through TickSocket it waits until the tick is over. The
+    # socket methods let it in during 15 of 100 ticks when measured; 2 allow for a VM stall.
+    with TickRig(tick_socket=True) as rig:
+        rig.enable()
+        handed = tick_gil_handoffs(rig, 150)
+        assert rig.faults() == [0, 0]
+    assert handed <= 2, f"another thread ran Python inside {handed} of 150 ticks"
