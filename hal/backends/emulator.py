@@ -253,18 +253,17 @@ class EmulatorBackend(hal.HalBackend):
         """Take every waiting datagram; keep the newest SENSOR frame, apply TRUTH, stash replies.
         Returns how many datagrams it took.
 
-        Each receive is asked for only once FIONREAD says a datagram waits (the size of the next
-        one; 0 when none), so an empty socket costs one ioctl and no exception: ``recv_into`` on a
-        non-blocking socket says "empty" only by raising ``BlockingIOError``, an exception object
-        and its traceback per tick. Measured on this VM (``python -m bench tick-cost``): ioctl
-        0.27 us, a receive 0.33 us, the raising receive 0.76 us; one ``recvmmsg`` through ctypes
-        (one syscall for the lot) 0.95 us, dearer than ioctl + receive + ioctl. A zero-length
-        datagram also reads as 0; ``_probe`` takes it when a frame is overdue (it would otherwise
-        hold every frame behind it back).
-
         With ``TickSocket`` (the default where it is available) it is one ``recvmmsg`` for every
-        waiting datagram, with the GIL held (see hal/backends/tick_socket.py): no FIONREAD, and a
-        zero-length datagram is just a datagram of length 0."""
+        waiting datagram, with the GIL held (hal/backends/tick_socket.py: why the GIL matters), and
+        a zero-length datagram is just a datagram of length 0.
+
+        Without it, each ``recv_into`` is asked for only once FIONREAD says a datagram waits (the
+        size of the next one; 0 when none), so an empty socket costs one ioctl and no exception:
+        ``recv_into`` on a non-blocking socket says "empty" only by raising ``BlockingIOError``, an
+        exception object and its traceback per tick. Measured on this VM (``python -m bench
+        tick-cost``): ioctl 0.27 us, a receive 0.33 us, the raising receive 0.76 us; the ctypes
+        ``recvmmsg`` 0.95 us. A zero-length datagram also reads as 0 to FIONREAD; ``_probe`` takes
+        it when a frame is overdue (it would otherwise hold every frame behind it back)."""
         tick = self._tick
         if tick is not None:
             return self._drain_tick(tick)
