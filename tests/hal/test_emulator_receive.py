@@ -50,3 +50,16 @@ def test_more_frames_than_one_receive_takes_are_all_read(rig):
     frames = rig.backend.counters["frames"]
     rig.loop.tick(rig.clock.wait_next())
     assert rig.backend.counters["frames"] == frames + n and rig.loop.slots[0].sample.seq == rig.seq
+
+
+def test_an_emulator_gone_from_its_port_is_a_link_error_naming_it(rig):
+    from hal import HalLinkError
+
+    b = rig.backend
+    rig.server.sock.close()  # the port closes: the kernel answers our next datagram with a refusal
+    cmds = rig.loop.commands
+    with pytest.raises(HalLinkError, match="connection refused"):
+        for _ in range(50):  # the refusal comes back on the send or receive after the one it answers
+            b.write(cmds)
+            b.read()
+            time.sleep(0.001)
