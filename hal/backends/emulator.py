@@ -22,10 +22,15 @@ opener can start the emulator process for the run (``spawns_for``; ``hal.open_ba
 
 from __future__ import annotations
 
+import array
 import dataclasses
+import errno
+import fcntl
 import itertools
 import select
 import socket
+import struct
+import termios
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -35,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 import hal
 from hal import wire
+from hal.backends.tick_socket import TickSocket
 from hal.calibration import AxisCalibration
 from hal.errors import HalConfigError, HalLinkError, HalOpenError, HalOptionsError
 from hal.options import option_errors
@@ -114,10 +120,19 @@ def parse_emulator_options(axes: Sequence[str], options: Mapping[str, Any]) -> R
 _PLANT_BITS = wire.ST_VALVE_STUCK | wire.ST_SUPPLY_LOST
 _PLANT_TEXT = {0: "", wire.ST_VALVE_STUCK: "valve spool stuck", wire.ST_SUPPLY_LOST: "supply pressure lost",
                _PLANT_BITS: "valve spool stuck; supply pressure lost"}
+_ST_POSITION_VALID, _ST_P_HEAD_VALID = wire.ST_POSITION_VALID, wire.ST_P_HEAD_VALID
+_ST_P_ROD_VALID, _ST_VALVE_FAILSAFE = wire.ST_P_ROD_VALID, wire.ST_VALVE_FAILSAFE
+_MAGIC, _WIRE_VERSION, _SENSOR, _SENSOR_EPOCH = wire.MAGIC, wire.WIRE_VERSION, wire.SENSOR, wire.SENSOR_EPOCH
+_FIONREAD = termios.FIONREAD  # SIOCINQ on a UDP socket: the size of the next datagram, 0 when none
 
 
 class EmulatorBackend(hal.HalBackend):
     name: ClassVar[str] = "emulator"
+    #: The tick's receive and send through ``TickSocket`` (GIL held, one syscall each) where it is
+    #: available; False: the socket's own methods (FIONREAD + ``recv_into``, ``send``). Tests run both.
+    use_tick_socket: ClassVar[bool] = True
+    #: Datagrams one ``TickSocket.receive()`` takes at most (more waiting: it is called again).
+    TICK_BUFFERS: ClassVar[int] = 8
 
     @classmethod
     def spawns_for(cls, options: Mapping[str, Any]) -> bool:
@@ -146,11 +161,25 @@ class EmulatorBackend(hal.HalBackend):
         self.peer_epoch: int | None = None
         self._restart_text = ""  # set when a restart was seen, raised once by the next read()
         self._cw = wire.CommandWriter(n, self.epoch)
+        self._n_axes = n
         self._sensor_size = wire.sensor_size(n)
-        # Two receive buffers: the newest SENSOR frame is kept in ``_best``, the socket reads into ``_rx``.
+        # A SENSOR frame of our axis count in one unpack: the header's nine fields, then four per
+        # axis (wire.SENSOR_HEAD + n x wire.SENSOR_AXIS, the same little-endian layout).
+        self._sensor_unpack = struct.Struct(wire.SENSOR_HEAD.format + wire.SENSOR_AXIS.format[1:] * n).unpack_from
+        # Per axis, the calibration's constants for the tick's inline conversion: the same
+        # arithmetic as ``AxisCalibration.position_m``/``pressure_Pa``, so the same floats.
+        self._cal_terms = tuple((c.position_offset_m, c.position_resolution_m, c.pressure_zero_counts,
+                                 c.pressure_full_scale_Pa / c.pressure_span_counts) for c in self._cal)
         self._rx = bytearray(wire.MAX_DATAGRAM)
-        self._best = bytearray(wire.MAX_DATAGRAM)
+        #: The newest SENSOR frame's fields (``_sensor_unpack``), decoded into the samples by ``read()``.
+        self._best: tuple = ()
         self._have_best = False
+        # FIONREAD's answer: the size of the next waiting datagram, 0 when none (see ``_drain``).
+        self._pending = array.array("i", [0])
+        self._fd = -1
+        self._tick: TickSocket | None = None
+        # A frame overdue by this much makes ``read()`` try one receive regardless (``_probe``).
+        self._overdue_s = 2.0 * self.sample_period_s
         self._last_seq: int | None = None
         self._last_echo = 0
         self._cmd_seq = 0
@@ -181,6 +210,9 @@ class EmulatorBackend(hal.HalBackend):
             s.close()
             raise HalOpenError(f"emulator backend: cannot reach {self.host}:{self.port}: {err}") from None
         self._sock = s
+        self._fd = s.fileno()
+        if self.use_tick_socket and TickSocket.available():
+            self._tick = TickSocket(self._fd, self.TICK_BUFFERS, wire.MAX_DATAGRAM, self._cw.buf)
         try:
             info = self._control("info")
         except HalLinkError as err:
@@ -212,60 +244,123 @@ class EmulatorBackend(hal.HalBackend):
 
     def _drop_socket(self) -> None:
         if self._sock is not None:
+            self._tick = None
             self._sock.close()
             self._sock = None
 
     # -- receive -----------------------------------------------------------------------------------
-    def _drain(self) -> None:
-        """Take every waiting datagram; keep the newest SENSOR frame, apply TRUTH, stash replies."""
+    def _drain(self) -> int:
+        """Take every waiting datagram; keep the newest SENSOR frame, apply TRUTH, stash replies.
+        Returns how many datagrams it took.
+
+        With ``TickSocket`` (the default where it is available) it is one ``recvmmsg`` for every
+        waiting datagram, with the GIL held (hal/backends/tick_socket.py: why the GIL matters), and
+        a zero-length datagram is just a datagram of length 0.
+
+        Without it, each ``recv_into`` is asked for only once FIONREAD says a datagram waits (the
+        size of the next one; 0 when none), so an empty socket costs one ioctl and no exception:
+        ``recv_into`` on a non-blocking socket says "empty" only by raising ``BlockingIOError``, an
+        exception object and its traceback per tick. Measured on this VM (``python -m bench
+        tick-cost``): ioctl 0.27 us, a receive 0.33 us, the raising receive 0.76 us; the ctypes
+        ``recvmmsg`` 0.95 us. A zero-length datagram also reads as 0 to FIONREAD; ``_probe`` takes
+        it when a frame is overdue (it would otherwise hold every frame behind it back)."""
+        tick = self._tick
+        if tick is not None:
+            return self._drain_tick(tick)
+        ioctl, fd, pending = fcntl.ioctl, self._fd, self._pending
+        taken = 0
+        while True:
+            try:
+                ioctl(fd, _FIONREAD, pending)
+            except OSError as err:
+                raise HalLinkError(f"emulator link error: {err}") from None
+            if not pending[0]:
+                return taken
+            self._receive()
+            taken += 1
+
+    def _drain_tick(self, tick: TickSocket) -> int:
+        taken = 0
+        while True:
+            try:
+                n = tick.receive()
+            except OSError as err:
+                raise self._link_error(err) from None
+            bufs = tick.buffers
+            for i in range(n):
+                self._take(bufs[i], tick.length(i))
+            taken += n
+            if n < tick.count:
+                return taken
+
+    def _link_error(self, err: OSError) -> HalLinkError:
+        if err.errno == errno.ECONNREFUSED:
+            return HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)")
+        return HalLinkError(f"emulator link error: {err}")
+
+    def _probe(self) -> None:
+        """One receive whatever FIONREAD said, then the rest: off the steady path (a frame overdue,
+        or ``select`` saw the socket readable and ``_drain`` found nothing). It takes a zero-length
+        datagram, and it is where a refused or broken link raises even while we send nothing."""
+        if self._receive():
+            self._drain()
+
+    def _receive(self) -> bool:
+        """Receive one datagram and take it; False when there was none."""
         sock = self._sock
         assert sock is not None
         rx = self._rx
-        while True:
-            try:
-                n = sock.recv_into(rx)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:
-                raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
-            except OSError as err:
-                raise HalLinkError(f"emulator link error: {err}") from None
-            try:
-                mtype = wire.validate(rx, n)
-            except wire.WireError:
-                self.counters["rx_bad"] += 1
-                continue
-            if mtype == wire.SENSOR:
-                if n != self._sensor_size:
-                    self.counters["rx_bad"] += 1  # another axis count
-                    continue
-                head = wire.SENSOR_HEAD.unpack_from(rx, 0)
-                seq = head[5]
-                if head[wire.SENSOR_EPOCH] != self.peer_epoch:
-                    self._peer_restarted(head[wire.SENSOR_EPOCH])
+        try:
+            n = sock.recv_into(rx)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as err:
+            raise self._link_error(err) from None
+        self._take(rx, n)
+        return True
+
+    def _take(self, rx: bytearray, n: int) -> None:
+        """Take one received datagram of ``n`` bytes in ``rx``."""
+        if n == self._sensor_size:  # the steady case: one SENSOR frame of our axes, one unpack
+            f = self._sensor_unpack(rx)
+            if f[0] == _MAGIC and f[1] == _WIRE_VERSION and f[2] == _SENSOR and f[3] == self._n_axes:
+                seq = f[5]
+                if f[_SENSOR_EPOCH] != self.peer_epoch:
+                    self._peer_restarted(f[_SENSOR_EPOCH])
                 elif self._last_seq is not None and not wire.seq_newer(seq, self._last_seq):
                     self.counters["rx_stale"] += 1  # reordered or duplicated: older than what we hold
-                    continue
+                    return
                 self._last_seq = seq
-                self._rx, self._best = self._best, rx  # swap: no copy
-                rx = self._rx
+                self._best = f
                 self._have_best = True
                 self._last_rx_s = time.monotonic()
                 self.counters["frames"] += 1
-            elif mtype == wire.TRUTH:
-                if self._truth is not None:
-                    self._decode_truth(rx, n)
-            elif mtype == wire.CONTROL_REPLY:
-                try:
-                    reply = wire.unpack_control(rx, n)
-                except wire.WireError:
-                    self.counters["rx_bad"] += 1
-                    continue
-                rid = reply.get("id")
-                if isinstance(rid, int):
-                    self._replies[rid] = reply
-            else:
+                return
+        self._take_other(rx, n)
+
+    def _take_other(self, rx: bytearray, n: int) -> None:
+        """Anything but a well-formed SENSOR frame of our axis count: validated in full."""
+        try:
+            mtype = wire.validate(rx, n)
+        except wire.WireError:
+            self.counters["rx_bad"] += 1
+            return
+        if mtype == wire.SENSOR:
+            self.counters["rx_bad"] += 1  # another axis count (ours took the fast path)
+        elif mtype == wire.TRUTH:
+            if self._truth is not None:
+                self._decode_truth(rx, n)
+        elif mtype == wire.CONTROL_REPLY:
+            try:
+                reply = wire.unpack_control(rx, n)
+            except wire.WireError:
                 self.counters["rx_bad"] += 1
+                return
+            rid = reply.get("id")
+            if isinstance(rid, int):
+                self._replies[rid] = reply
+        else:
+            self.counters["rx_bad"] += 1
 
     def _peer_restarted(self, epoch: int) -> None:
         """A SENSOR frame of another session: the emulator restarted (or another one took the port).
@@ -285,31 +380,32 @@ class EmulatorBackend(hal.HalBackend):
         if not self._have_best:
             return
         self._have_best = False
-        buf = self._best
-        _, _, _, _, flags, seq, t_ns, echo, _epoch = wire.SENSOR_HEAD.unpack_from(buf, 0)
-        self._last_echo = echo
-        t_s = t_ns * 1e-9
+        f = self._best
+        seq = f[5]
+        self._last_echo = f[7]
+        t_s = f[6] * 1e-9
         status = self.status_bits
-        off = wire.SENSOR_HEAD.size
-        size = wire.SENSOR_AXIS.size
-        unpack = wire.SENSOR_AXIS.unpack_from
+        faults = self._faults
+        cal = self._cal_terms
+        j = 9  # the first axis's fields in ``f``
         for k, s in enumerate(self._samples):
-            pos, ph, pr, st = unpack(buf, off + size * k)
-            cal = self._cal[k]
+            pos, ph, pr, st = f[j], f[j + 1], f[j + 2], f[j + 3]
+            j += 4
+            off_m, res_m, zero, pa_per_count = cal[k]
             s.seq = seq
             s.t_s = t_s
             s.position_counts = pos
             s.p_head_counts = ph
             s.p_rod_counts = pr
-            s.position_m = cal.position_m(pos)
-            s.p_head_Pa = cal.pressure_Pa(ph)
-            s.p_rod_Pa = cal.pressure_Pa(pr)
-            s.position_valid = bool(st & wire.ST_POSITION_VALID)
-            s.p_head_valid = bool(st & wire.ST_P_HEAD_VALID)
-            s.p_rod_valid = bool(st & wire.ST_P_ROD_VALID)
-            s.valve_failsafe = bool(st & wire.ST_VALVE_FAILSAFE)
+            s.position_m = off_m + pos * res_m
+            s.p_head_Pa = (ph - zero) * pa_per_count
+            s.p_rod_Pa = (pr - zero) * pa_per_count
+            s.position_valid = (st & _ST_POSITION_VALID) != 0
+            s.p_head_valid = (st & _ST_P_HEAD_VALID) != 0
+            s.p_rod_valid = (st & _ST_P_ROD_VALID) != 0
+            s.valve_failsafe = (st & _ST_VALVE_FAILSAFE) != 0
             status[k] = st
-            self._faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
+            faults[k] = _PLANT_TEXT[st & _PLANT_BITS]
 
     def _decode_truth(self, buf: bytearray, n: int) -> None:
         truth = self._truth
@@ -328,8 +424,9 @@ class EmulatorBackend(hal.HalBackend):
             if left <= 0:
                 raise HalLinkError(f"emulator at {self.host}:{self.port}: no {what} within "
                                    f"{self.timeout_s * 1e3:.0f} ms")
-            select.select([sock], [], [], left)
-            self._drain()
+            readable, _, _ = select.select([sock], [], [], left)
+            if not self._drain() and readable:
+                self._probe()  # readable, yet FIONREAD saw nothing: an empty datagram, or an error
 
     def _control(self, cmd: str, **fields: Any) -> dict[str, Any]:
         """One control request/reply (off the tick). Raises ``HalLinkError`` (time-out) or ``HalError``."""
@@ -349,8 +446,12 @@ class EmulatorBackend(hal.HalBackend):
 
     # -- the tick ----------------------------------------------------------------------------------
     def read(self) -> Sequence[SensorSample]:
-        self._require_open()
+        if not self.is_open:
+            self._require_open()
         self._drain()
+        if (not self._have_best and self._tick is None and not self.lockstep
+                and time.monotonic() - self._last_rx_s > self._overdue_s):
+            self._probe()  # a frame overdue: what FIONREAD cannot tell (an empty datagram, an error)
         if self._restart_text:
             text, self._restart_text = self._restart_text, ""
             raise HalLinkError(text)
@@ -363,7 +464,8 @@ class EmulatorBackend(hal.HalBackend):
         return self._samples
 
     def write(self, commands: Sequence[ValveCommand]) -> None:
-        self._require_open()
+        if not self.is_open:
+            self._require_open()
         if len(commands) != len(self.axes):
             raise HalConfigError(f"emulator backend: {len(commands)} commands for {len(self.axes)} axes")
         cw = self._cw
@@ -380,19 +482,21 @@ class EmulatorBackend(hal.HalBackend):
             self._decode_best()
 
     def _best_echo(self) -> int:
-        return wire.SENSOR_HEAD.unpack_from(self._best, 0)[7]
+        return self._best[7]
 
     def _send_command(self, hflags: int) -> None:
         self._cmd_seq = (self._cmd_seq + 1) & wire.U32_MASK
         view = self._cw.head(self._cmd_seq, time.monotonic_ns(), hflags)
-        sock = self._sock
-        assert sock is not None
+        tick = self._tick
         try:
-            sock.send(view)
-        except ConnectionRefusedError:
-            raise HalLinkError(f"emulator at {self.host}:{self.port} is gone (connection refused)") from None
+            if tick is not None:
+                tick.send()  # the COMMAND writer's buffer, just packed; the GIL held
+            else:
+                sock = self._sock
+                assert sock is not None
+                sock.send(view)
         except OSError as err:
-            raise HalLinkError(f"emulator link error: {err}") from None
+            raise self._link_error(err) from None
 
     def safe(self) -> None:
         """Zero current, enable cleared. Lockstep: latched without advancing time. Never raises."""

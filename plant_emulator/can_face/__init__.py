@@ -7,5 +7,5 @@
 - ``transport``  ``SocketcandServer`` (python-can's ``socketcand`` interface connects) and ``PythonCanPort``
 - ``loop``       the event loop, and ``FaceThread`` for in-process tests on python-can's ``virtual`` bus
 - ``harness``    ``InProcessCan``: a face on a ``virtual`` bus in a thread plus ``can`` backends on it
-- ``server``     the process: ``hydrotrack-emulator can ...`` (control channel, TRUTH frames, fault CLI)
+- ``server``     the process: ``hydrotrack-emulator serve --face can ...`` (control channel, TRUTH frames, fault CLI)
 """

@@ -17,11 +17,11 @@ def _options(p: argparse.ArgumentParser) -> set[str]:
 
 def test_both_faces_serve_with_the_same_shared_options():
     shared = {"--face", "--config", "--plant-set", "--lockstep", "--axes", "--seed", "--host", "--port",
-              "--failsafe-current-mA"}
+              "--failsafe-current-mA", "--rt-priority", "--cpus"}
     udp, can = _options(udp_server.build_serve_parser()), _options(can_server.build_serve_parser())
     assert shared <= udp and shared <= can
     # what differs is each face's own: the UDP face's watchdog and peer, the CAN face's bus
-    assert udp - can == {"--watchdog-ms", "--rt-priority", "--peer"}
+    assert udp - can == {"--watchdog-ms", "--peer"}
     assert can - udp == {"--interface", "--channel", "--control-port", "--position-step-nm", "--master-node-id"}
     for p in (udp_server.build_fault_parser(), can_server.build_fault_parser()):
         assert {"--face", "--host", "--port", "--timeout-s", "--axis"} <= _options(p)
