@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 from daemon.config import load_config
-from daemon.control.certificate import certify
 from daemon.control.controllers import ControllerKind
 from daemon.control.gains import control_gains
 from daemon.experiments.compare import run_one
+from daemon.experiments.limit_cycle import certify
 from plant_emulator.deadband import threshold_current_A
 from plant_emulator.friction import lugre, stribeck_N
 from plant_emulator.linear import linearise
