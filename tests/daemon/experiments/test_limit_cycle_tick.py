@@ -48,11 +48,26 @@ def test_the_hold_is_supervised_like_the_service(cfg):
     assert not r.settled and re.search("the step was not taken.*outside", r.fault), r.fault
 
 
-@pytest.mark.parametrize("delay", [1, 2])
-def test_a_delayed_hold_differs_from_the_undelayed_one(cfg, delay):
-    """The delay reaches the valve: the AFC hold on x ripples by a count per sample of delay (the
-    figures of ``hydrotrack tune``), where the undelayed one is still."""
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_the_delay_sits_between_the_tick_and_the_valve(cfg, monkeypatch, delay):
+    """What the tick computed reaches the valve ``delay`` ticks later (``hal.delay.CommandDelay``);
+    the tick itself runs undelayed."""
+    from daemon.experiments import limit_cycle as LC
+    from hal.delay import CommandDelay
+
+    seen: list[tuple[float, float]] = []  # (computed by the tick, applied to the valve) of axis x
+
+    class Spy(CommandDelay):
+        def write(self, commands):
+            computed = commands[0].current_A if commands[0].enable else 0.0
+            super().write(commands)
+            seen.append((computed, self.applied[0].current_A))
+
+    monkeypatch.setattr(LC, "CommandDelay", Spy)
     g = control_gains(cfg.axes["x"], ControllerKind.AFC, cfg.sample_period_s)
-    res = 25e-6  # the sensor's count
-    assert hold_ripple(cfg, "x", g).position_pp_m == 0.0
-    assert hold_ripple(cfg, "x", g, delay_samples=delay).position_pp_m == pytest.approx(delay * res, rel=1e-6)
+    hold_ripple(cfg, "x", g, hold_s=0.05, window_s=0.05, delay_samples=delay)
+    computed = [c for c, _ in seen]
+    applied = [a for _, a in seen]
+    assert len(seen) == round(0.15 / cfg.sample_period_s) and max(map(abs, computed)) > 1e-3  # the step drove it
+    assert applied[:delay] == [0.0] * delay
+    assert applied[delay:] == computed[:len(computed) - delay]
