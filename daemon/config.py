@@ -214,10 +214,10 @@ class Safety(_Strict):
     # plant's valve and cylinder is in daemon/runtime/safety.py, "Motion plausibility").
     motion_current_mA: float = Field(
         2.5, gt=0, le=100.0,
-        description="valve current beyond which a rod that is not stalled must move: the valve's lap + "
-                    "torque-motor play (2.14 mA here; quasi-static test 2.2 mA) with margin")
+        description="valve current beyond which a rod that is not stalled must move: the quasi-static "
+                    "threshold (2.03/2.23 mA on the emulated plant) with margin")
     motion_flow_gain_m_per_s_per_A: float = Field(
-        6.5, ge=0.1, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
+        4.0, ge=0.1, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
                                           "chamber holds at least stall_drain_pressure_Pa (orifice flow, eqs. 2-3)")
     stall_drain_pressure_Pa: float = Field(
         1.0e6, gt=0, le=50.0e6,

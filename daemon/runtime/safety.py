@@ -37,19 +37,21 @@ any other way, but the valve's flow and the chamber pressures say what the rod m
 
 The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and the axis config:
 
-* ``i_m = motion_current_mA = 2.5 mA``: the spool's lap (4 % of 35.7 mA = 1.43 mA) plus the torque
-  motor's play (2 % = 0.71 mA) is 2.14 mA of current that opens nothing (the quasi-static test moves
-  the rod from ~2.2 mA). The 0.36 mA margin is at least 5 mm/s of real flow beyond what the check
-  counts, far more than the leakage can take without motion (the valve's null and the piston's
-  leakage, 1e-12 m^3/s/Pa, over the <= 0.6 MPa shift that holding against static friction needs:
-  0.6 mm/s of travel).
-* ``Kv_min = motion_flow_gain_m_per_s_per_A = 6.5 (m/s)/A``: eqs. 2-3 give the draining land's flow
-  ``Q = K e sqrt(p_drain)`` with ``K = Q_rated / sqrt(dp_rated / 2) = 5e-4 / sqrt(3.5e6)
-  = 2.67e-7 m^3/s/sqrt(Pa)`` and the opening ``e = (|i| - i_lap) / ((1 - lap) i_rated)``, 29.2 /A.
-  At ``p_drain = p_d = 1 MPa`` (laminar regularisation: 1 % less) the rod speed ``Q / A`` is
-  6.77 (m/s)/A with the head side draining (A_h = 1.140e-3 m^2, the worse of the two) and 8.2 with
-  the rod side; rounded down to 6.5. A free rod drains at 3-3.7 MPa: its speed is 13-14.5 (m/s)/A,
-  about 2.2 times what the check counts.
+* ``i_m = motion_current_mA = 2.5 mA``: below it a rod held by static friction may not move at all,
+  the valve's flow passing through the cross-port bleed and the null leakage instead (config/
+  plant.toml, docs/plant.md): the quasi-static test moves the rod only from 2.03 mA extending and
+  2.23 mA retracting (eq. 2-3 with the null pressure gain predicts 1.95 and 2.13 mA). The margin,
+  0.27 mA, is about 2 mm/s of real flow beyond what the check counts. The valve has no lap, and its
+  torque-motor play is 0.18 mA.
+* ``Kv_min = motion_flow_gain_m_per_s_per_A = 4.0 (m/s)/A``: eqs. 2-3 give the draining land's flow
+  ``Q = K e sqrt(p_drain)`` with ``K = Q_rated / sqrt(dp_rated / 2) = 3.2e-4 / sqrt(3.5e6)
+  = 1.71e-7 m^3/s/sqrt(Pa)`` and the opening ``e = |i| / i_rated``, 28.0 /A. At ``p_drain = p_d =
+  1 MPa`` (laminar regularisation: 1 % less) the rod speed ``Q / A`` is 4.16 (m/s)/A with the head
+  side draining (A_h = 1.140e-3 m^2, the worse of the two) and 5.0 with the rod side; rounded down
+  to 4.0. A free rod drains at 3-3.7 MPa: its speed is 8-9 (m/s)/A, about 2.1 times what the check
+  counts; the bleed's share at the friction's load pressure (~0.35 MPa: 13 mm/s) is inside the
+  threshold above. (Re-derived 2026-12-16 for the recalibrated valve; 6.5 with the old rated flow
+  of 5e-4 counted more travel than this valve gives at 1 MPa.)
 * ``p_d = 1 MPa``: a free rod's draining chamber sits at 3.1 MPa (extending) or 3.7 MPa
   (retracting) with no load, and stays above 1 MPa up to an opposing load of ~5 kN (extending
   ``p_r = (Ps - F / A_h) / 2.29``, retracting ``p_h = 0.53 (Ps - F / A_r)``); friction and the
@@ -75,7 +77,7 @@ Measured worst ratios over normal moves (``python -m bench supervision``, two ru
 
 Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m by dI, the fault
 comes after ``max(frozen_time_s, frozen_travel / (Kv_min dI))`` of sample time, the 10 ms floor
-for dI >= 3.1 mA (0.2 mm / (6.5 (m/s)/A * 3.1 mA)), then one sample to reach the valve: 12 ms
+for dI >= 5 mA (0.2 mm / (4.0 (m/s)/A * 5 mA)), then one sample to reach the valve: 12 ms
 nominal, asserted at 50 ms for this VM's scheduling. True-rod travel until the valve is safe, at
 the fastest the rod can run (0.5 m/s, rated current, no load): 0.5 m/s * (10 ms + 2 samples of
 transport + 4 ms for the 120 Hz spool to close) = 8.0 mm, plus the oil spring stopping the mass

@@ -69,11 +69,11 @@ def test_frozen_position_with_flow_faults_at_the_derived_sample(cfg, sign):
     f = Feed(cfg)
     sf = cfg.axes["x"].safety
     i_A = sign * (sf.motion_current_mA + 10.0) * 1e-3  # 10 mA beyond the motion threshold
-    # Each sample adds Kv_min * 10 mA * 1 ms = 65 um: 0.2 mm after 4 samples, so the 10 ms floor
+    # Each sample adds Kv_min * 10 mA * 1 ms = 40 um: 0.2 mm after 5 samples, so the 10 ms floor
     # decides: the 10th sample (whose travel counts 9 periods: the current of the reference
     # sample's tick acted during the first interval).
     per_sample_m = sf.motion_flow_gain_m_per_s_per_A * 10e-3 * 1e-3
-    assert per_sample_m * 4 > sf.frozen_travel_counts * RES_M
+    assert per_sample_m * 6 > sf.frozen_travel_counts * RES_M
     k = f.until_fault(i_A, 100)
     assert k == round(sf.frozen_time_s / 1e-3)
     assert f.safety.a == F.MISMATCH_FROZEN
@@ -85,7 +85,7 @@ def test_frozen_position_with_flow_faults_at_the_derived_sample(cfg, sign):
 def test_small_flow_takes_the_travel_not_the_time(cfg):
     f = Feed(cfg)
     sf = cfg.axes["x"].safety
-    # 1 mA beyond the threshold: 6.5 um per sample, 0.2 mm after 31 samples (32 with the reference's).
+    # 1 mA beyond the threshold: 4 um per sample, 0.2 mm after 50 samples (51 with the reference's).
     k = f.until_fault((sf.motion_current_mA + 1.0) * 1e-3, 200)
     expected = sf.frozen_travel_counts * RES_M / (sf.motion_flow_gain_m_per_s_per_A * 1e-3 * 1e-3)
     assert k == pytest.approx(expected + 1, abs=1)
