@@ -1,8 +1,8 @@
 """The daemon's own loop, timed beside cyclictest, and the 10-minute soak run.
 
-* ``loop-idle``: the real-time clock with the two-axis control step as its compute (observer,
-  trajectory, controller, supervision of both axes on synthetic samples), alternating with
-  cyclictest; nothing else runs.
+* ``loop-idle``: the real-time clock with the service's two-axis tick as its compute
+  (``ControlLoop.tick`` on the ``emulator`` backend, fed by a hand-stepped emulator:
+  ``bench/_tick_rig.py``), alternating with cyclictest; nothing else runs.
 * ``loop-emulator``: the whole daemon loop (``ControlLoop`` through the ``emulator`` backend, two
   axes enabled and holding) with the plant emulator process running in real time beside it,
   alternating with cyclictest while that emulator keeps running (so both see its load). Placed as
@@ -35,34 +35,20 @@ def _report(result: dict, opts: BenchOptions, title: str) -> dict:
 
 @benchmark("loop-idle")
 def loop_idle(opts: BenchOptions) -> dict:
-    from daemon.config import load_config
-    from daemon.control.axis import AxisControl
-    from daemon.runtime.loop import AxisSlot
-    from daemon.runtime.safety import AxisSafety
+    from bench._tick_rig import TickRig
     from daemon.timing.latency_check import compare_with_cyclictest
     from daemon.timing.rt import setup_realtime
-    from hal import AxisCalibration, SensorSample
 
-    cfg = load_config()
-    slots = [AxisSlot(i, n, AxisControl(n, cfg.axes[n], cfg.sample_period_s),
-                      AxisSafety(cfg.axes[n], AxisCalibration()))
-             for i, n in enumerate(cfg.axes)]
-    samples = [SensorSample(n, 0, 0.0, 6000, 1600, 1900, 0.15, 3.2e6, 3.8e6, True, True, True) for n in cfg.axes]
-    for sl, s in zip(slots, samples, strict=True):
-        sl.ctrl.start(s, 0.0)
-
-    def compute(t_s: float) -> None:  # what the tick does per axis with a fresh sample
-        for sl, s in zip(slots, samples, strict=True):
-            s.seq += 1
-            s.t_s = t_s
-            sl.safety.check_sensors(s, t_s)
-            sl.ctrl.step(s, t_s)
-            sl.safety.check_control(s, sl.ctrl, t_s)
-
-    rt = setup_realtime()
-    result = compare_with_cyclictest(opts.seconds, cfg.sample_period_s, busy_wait_s=opts.busy_wait_s, compute=compute)
+    # The compute is the service's own tick (``ControlLoop.tick`` through the ``emulator`` backend's
+    # receive and send, both axes enabled and holding, supervision and the telemetry row), fed one
+    # SENSOR frame per wake-up by the rig's hand-stepped emulator: no copy of the tick's work here.
+    with TickRig() as rig:
+        rig.enable()
+        rt = setup_realtime()
+        result = compare_with_cyclictest(opts.seconds, rig.cfg.sample_period_s, busy_wait_s=opts.busy_wait_s,
+                                         compute=lambda _t_s: rig.step())
     result["rt"] = rt.as_dict()
-    return _report(result, opts, "two-axis control step as the compute, machine otherwise idle")
+    return _report(result, opts, "the service's two-axis tick (ControlLoop.tick) as the compute, machine idle")
 
 
 def placement(cpus: set[int]) -> tuple[int, list[int]] | None:
