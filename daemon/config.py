@@ -163,6 +163,16 @@ class Controller(_Strict):
     threshold_current_mA: float = Field(0.0, ge=0, le=1000.0, description="i_th of eq. 34 (from the quasi-static test)")
     deadband_error_band_m: float = Field(
         1.0e-4, ge=0, le=0.01, description="i_c ramps over +-this error instead of switching (no chatter at rest)")
+    # Feed-forward, the same for both laws (daemon/control/controllers.py; designed from the plant by
+    # `hydrotrack tune`, daemon/control/feedforward.py). 0 reproduces eqs. 35-36. Ceilings: 1e4 mA per
+    # m/s is 100x a 0.5 m/s valve's 70 mA/(m/s); 10 mA/N would put the rated current on 3.6 N.
+    velocity_ff_mA_per_m_per_s: float = Field(0.0, ge=0, le=1.0e4, description="1/K_v: current per desired velocity")
+    accel_ff_mA_per_m_per_s2: float = Field(
+        0.0, ge=0, le=_K3_MAX, description="tau_v/K_v + M/(A K_p): current per desired acceleration")
+    friction_ff_mA_per_N: float = Field(
+        0.0, ge=0, le=10.0, description="1/(A K_p): current per newton of the observer's friction estimate")
+    friction_ff_velocity_m_per_s: float = Field(
+        1.0e-3, gt=0, le=1.0, description="sgn(v_d) of the friction feed-forward ramps over +-this")
 
 
 class Safety(_Strict):

@@ -133,5 +133,6 @@ class AxisControl:
         traj.evaluate(t_s)
         self.error_m = traj.position_m - x
         self.current_A = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
-                                                 x, obs.velocity_m_per_s, obs.accel_m_per_s2)
+                                                 x, obs.velocity_m_per_s, obs.accel_m_per_s2,
+                                                 obs.coulomb_param_N)
         return self.current_A

@@ -9,6 +9,20 @@ that at rest, where the position error dithers by one sensor count, i_c does not
 +-i_th. The band defaults to a few sensor counts. Output limiting: +- the valve's rated current
 (the amplifier saturates there anyway; limiting here keeps the telemetry honest).
 
+Feed-forward, the same for both laws (issue 14; designed by ``daemon.control.feedforward``): a
+flow-controlled valve turns current into *velocity*, so the current that carries the reference is
+
+    i_ff = (v_d + tau_v*a_d)/K_v + (M*a_d + a_hat*sgn_s(v_d))/(A*K_p)
+
+with K_v the valve-and-cylinder velocity gain ((m/s)/A), tau_v its low-frequency lag (spool, oil
+spring: the a_d term leads by it), A*K_p the blocked-rod force per ampere (the valve's pressure gain:
+the extra current that holds the load pressure of an acceleration or of friction against the
+flow-pressure coefficient), a_hat the combined observer's Coulomb estimate (eq. 8) and sgn_s a sign
+smoothed over +-``friction_ff_velocity_m_per_s``. The sign is of the *desired* velocity, never of the
+measured one, so the friction term puts no relay into the loop; a_hat moves at the observer's slow
+pole. In gains: ``velocity_ff = 1/K_v``, ``accel_ff = tau_v/K_v + M/(A*K_p)``, ``friction_ff =
+1/(A*K_p)``; all 0 reproduce eqs. 35-36 exactly.
+
 Gains are SI inside: A/m, A/(m/s), A/(m/s^2); the config speaks mA.
 """
 
@@ -28,6 +42,10 @@ class ControlGains:
     threshold_current_A: float  # i_th of eq. 34
     deadband_error_band_m: float
     current_limit_A: float
+    velocity_ff_A_per_m_per_s: float = 0.0  # 1/K_v
+    accel_ff_A_per_m_per_s2: float = 0.0  # tau_v/K_v + M/(A K_p) (+ K3 for a PD given the AFC's a_d term)
+    friction_ff_A_per_N: float = 0.0  # 1/(A K_p)
+    friction_ff_velocity_m_per_s: float = 1e-3  # sgn(v_d) smoothed over +-this
 
 
 @dataclass(slots=True)
@@ -39,11 +57,14 @@ class TrackingController:
     velocity_term_A: float = 0.0
     accel_term_A: float = 0.0
     deadband_term_A: float = 0.0
+    feedforward_term_A: float = 0.0
     unlimited_current_A: float = 0.0
     current_A: float = 0.0
     saturated: bool = False
 
-    def compute(self, x_d: float, v_d: float, a_d: float, x: float, v_hat: float, acc_hat: float) -> float:
+    def compute(self, x_d: float, v_d: float, a_d: float, x: float, v_hat: float, acc_hat: float,
+                coulomb_param_N: float = 0.0) -> float:
+        """``coulomb_param_N``: the observer's a_hat (eq. 8), used only by the friction feed-forward."""
         g = self.gains
         e = x_d - x
         self.position_term_A = g.k1_A_per_m * e
@@ -57,7 +78,16 @@ class TrackingController:
         elif s < -1.0:
             s = -1.0
         self.deadband_term_A = g.threshold_current_A * s
-        i = self.position_term_A + self.velocity_term_A + self.accel_term_A + self.deadband_term_A
+        ff = g.velocity_ff_A_per_m_per_s * v_d + g.accel_ff_A_per_m_per_s2 * a_d
+        if g.friction_ff_A_per_N != 0.0 and coulomb_param_N > 0.0:  # a_hat < 0 is a transient, not friction
+            sv = v_d / g.friction_ff_velocity_m_per_s
+            if sv > 1.0:
+                sv = 1.0
+            elif sv < -1.0:
+                sv = -1.0
+            ff += g.friction_ff_A_per_N * coulomb_param_N * sv
+        self.feedforward_term_A = ff
+        i = self.position_term_A + self.velocity_term_A + self.accel_term_A + self.deadband_term_A + ff
         self.unlimited_current_A = i
         lim = g.current_limit_A
         if i > lim:

@@ -12,6 +12,8 @@ daemon's own control code, linearised here term by term:
         acceleration     acc_hat = (1 - lam) w, lam = max(0, 1 - |v0|/D_v)
     control law (``TrackingController.compute``) on deviations from the reference:
         i = -(K1 + i_th/band) x - K2 v_hat - K3 acc_hat      (i_c of eq. 34 on its linear ramp)
+          + friction_ff * sgn(v0) * a_hat                     (the friction feed-forward; the
+                                                               v_d, a_d terms are references)
     loop delay: the computed current reaches the valve ``delay`` whole samples later.
 
 At v0 = 0 the AFC's acceleration term is taken fully on (lam = 0) with the friction estimate held:
@@ -203,6 +205,10 @@ def loop_model(plant, gains: ControlGains, obs: ObserverParams, head_area_m2: fl
     pos = np.zeros(m)
     pos[:n] = cx
     c = -(gains.k1_A_per_m + k_ic) * pos - gains.k2_A_per_m_per_s * v_hat - gains.k3_A_per_m_per_s2 * acc
+    if friction_state and gains.friction_ff_A_per_N != 0.0:
+        # The friction feed-forward's a_hat (eq. 8) is an observer state, so it is in the loop: at
+        # speed sgn_s(v_d) = sgn(v0) and the term adds friction_ff * sgn * a_hat (a_hat > 0 there).
+        c = c + gains.friction_ff_A_per_N * t["sgn"] * a_post
     names = tuple(plant.state_names) + ("x_f",) + (("friction_z",) if friction_state else ()) + tuple(
         f"delay_{j + 1}" for j in range(d))
     ip = [plant.index(s) for s in ("p_head_Pa", "p_rod_Pa")]

@@ -23,6 +23,9 @@ class TrackingMetrics:
     rms_velocity_unshifted_m_per_s: float
     max_abs_position_error_m: float  # unshifted
     peak_current_A: float
+    #: From the end of the reference move to the first sample after which |x - target| stays within
+    #: the in-position tolerance to the end of the record (nan: never, or not computed).
+    time_to_in_position_s: float = float("nan")
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -72,3 +75,18 @@ def tracking_metrics(t_s: np.ndarray, x_m: np.ndarray, x_d_m: np.ndarray, v_m_pe
         max_abs_position_error_m=float(np.max(np.abs(e0))),
         peak_current_A=float(np.max(np.abs(current_A[mask]))),
     )
+
+
+def time_to_in_position(t_s: np.ndarray, x_m: np.ndarray, target_m: float, t_end_move_s: float,
+                        tolerance_m: float, min_dwell_s: float = 0.05) -> float:
+    """Seconds from ``t_end_move_s`` until x stays within ``tolerance_m`` of the target to the record's
+    end (0 if it already is at the move's end). nan if it never does for at least ``min_dwell_s``
+    before the record ends: a limit cycle that happens to be inside at the last sample is not settled."""
+    out = np.abs(x_m - target_m) > tolerance_m
+    after = t_s >= t_end_move_s
+    bad = np.nonzero(out & after)[0]
+    if bad.size == 0:
+        return 0.0 if after.any() else float("nan")
+    if bad[-1] + 1 >= len(t_s) or t_s[-1] - t_s[bad[-1] + 1] < min_dwell_s:
+        return float("nan")
+    return float(t_s[bad[-1] + 1] - t_end_move_s)

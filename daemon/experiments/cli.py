@@ -26,7 +26,7 @@ REALTIME_HELP = ("run in real time: the emulator started for the run is in real 
 
 
 def cmd_experiment_compare(args: argparse.Namespace) -> int:
-    from daemon.experiments.compare import compare, format_table, summary, write_outputs
+    from daemon.experiments import compare as cmp
     from daemon.experiments.session import ExperimentAborted, ExperimentRefused
     from daemon.progress import TaskProgress
     from hal import HalError
@@ -34,8 +34,10 @@ def cmd_experiment_compare(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     hal_name = args.hal or cfg.hal.backend
     try:
-        with TaskProgress(f"compare: PD and AFC through HAL {hal_name}", None, "") as bar:
-            runs = compare(cfg, hal_name, args.plant_set, realtime=args.realtime)
+        plan = cmp.move_plan(cfg, args.move)
+        with TaskProgress(f"compare ({args.move} move): AFC, equal-effort PD, Table II PD through HAL {hal_name}",
+                          None, "") as bar:
+            runs = cmp.compare(cfg, hal_name, args.plant_set, realtime=args.realtime, move=args.move)
             bar.done()
     except (ExperimentRefused, ExperimentAborted) as exc:
         print(f"hydrotrack experiment compare: {exc}", file=sys.stderr)
@@ -43,16 +45,18 @@ def cmd_experiment_compare(args: argparse.Namespace) -> int:
     except HalError as exc:  # the HAL, or the emulator process started for the run
         print(f"hydrotrack experiment compare: HAL {hal_name}: {exc}", file=sys.stderr)
         return UNREACHABLE
-    s = summary(runs)
+    s = cmp.summary(runs, plan, args.move, cfg.sample_period_s, cmp.ideal_response_rms_m(cfg, plan))
     if args.json:
         print(json.dumps(s, indent=2))
     else:
         e = cfg.experiments.compare
-        print(f"compare: axis {e.axis}, quintic {e.start_m * 1e3:.1f} -> {(e.start_m + e.distance_m) * 1e3:.1f} mm "
-              f"in {e.duration_s:.3f} s, HAL {hal_name}, seed {e.seed}")
-        print(format_table(s))
+        print(f"compare ({args.move} move): axis {e.axis}, quintic {plan.start_m * 1e3:.1f} -> "
+              f"{plan.target_m * 1e3:.1f} mm in {plan.duration_s:.3f} s, HAL {hal_name}, seed {e.seed}"
+              f"{', real time' if args.realtime else ''}; ideal eq. 32 response "
+              f"{float(s['move']['ideal_eq32_rms_position_m']) * 1e3:.4f} mm by eq. 33")
+        print(cmp.format_table(s))
     if args.out:
-        paths = write_outputs(runs, cfg, args.out)
+        paths = cmp.write_outputs(runs, cfg, args.out, args.move)
         if not args.json:
             for p in paths:
                 print(f"wrote {p}")
@@ -209,6 +213,9 @@ def add_experiment_parsers(sub, add_config: Callable[[argparse.ArgumentParser], 
     ec.add_argument("--out", type=Path, default=None, metavar="DIR", help="write CSVs and PNG plots here")
     ec.add_argument("--json", action="store_true", help="print the summary as JSON (SI units) on stdout")
     ec.add_argument("--realtime", action="store_true", help=REALTIME_HELP)
+    ec.add_argument("--move", choices=("paper", "demanding", "near-limit"), default="paper",
+                    help="paper: [experiments.compare]; demanding: 150 mm back whose ideal eq. 32 response has "
+                         "the paper's 0.047 mm; near-limit: the Fig. 20 move (default paper)")
     ec.set_defaults(func=cmd_experiment_compare)
     for name, spec in SPECS.items():
         p = esub.add_parser(name, help=spec.help,

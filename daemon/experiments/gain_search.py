@@ -30,7 +30,6 @@ import numpy as np
 
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControllerKind
-from daemon.control.gains import control_gains
 
 GRID_mA = {
     "k1": (2e3, 5e3, 1e4, 2e4, 3e4, 5e4),
@@ -65,13 +64,13 @@ class Candidate:
 
 def _evaluate(args: tuple) -> Candidate:
     """One candidate: the certificate first (when ``args`` carries the linearised plants), then the move."""
-    from daemon.experiments.compare import run_one
+    from daemon.experiments.compare import law_gains, run_one
     from daemon.experiments.session import ExperimentAborted
 
     cfg, kind, hal_name, plant_set, (k1, k2, k3), band_m, check_s = args[:7]
     plants = args[7] if len(args) > 7 else None
-    axis = cfg.axes[cfg.experiments.compare.axis]
-    g = replace(control_gains(axis, kind, cfg.sample_period_s), k1_A_per_m=k1 * 1e-3,
+    # The compare's gains for the law (the same feed-forward for both: ``compare.law_gains``).
+    g = replace(law_gains(cfg, "afc" if kind is ControllerKind.AFC else "pd")[1], k1_A_per_m=k1 * 1e-3,
                 k2_A_per_m_per_s=k2 * 1e-3, k3_A_per_m_per_s2=k3 * 1e-3)
     radius = lapless = math.nan
     if plants is not None:

@@ -83,3 +83,33 @@ def test_eq33_finds_the_lag_of_a_delayed_response():
                          (0.1, 0.9), 0.05)
     assert m.rms_position_unshifted_m > 10 * m.rms_position_m
     assert m.peak_current_A == pytest.approx(0.01)
+
+
+def test_feedforward_terms_worked_values():
+    """i_ff = v_d/K_v + accel_ff*a_d + a_hat*sgn_s(v_d)/(A K_p), added to either law."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=0.0), velocity_ff_A_per_m_per_s=0.07, accel_ff_A_per_m_per_s2=2e-4,
+                friction_ff_A_per_N=1e-5, friction_ff_velocity_m_per_s=1e-3)
+    c = TrackingController(g)
+    # e = 0, v_hat = v_d: feedback silent, only the feed-forward: 0.07*0.2 + 2e-4*3 + 1e-5*150 = 16.1 mA
+    i = c.compute(x_d=0.1, v_d=0.2, a_d=3.0, x=0.1, v_hat=0.2, acc_hat=0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == pytest.approx(0.014 + 0.0006 + 0.0015)
+    assert i == pytest.approx(c.feedforward_term_A)
+    # the friction term follows the *desired* direction, ramped over +-1 mm/s, never the measured one
+    c.compute(x_d=0.1, v_d=-0.5e-3, a_d=0.0, x=0.1, v_hat=+0.3, acc_hat=0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == pytest.approx(0.07 * -0.5e-3 + 1e-5 * 150.0 * -0.5)
+    # at rest (v_d = 0) no friction current whatever the estimate: no relay at a hold
+    c.compute(0.1, 0.0, 0.0, 0.1, 0.05, 0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == 0.0
+    # a negative a_hat (an observer transient) is not friction: ignored
+    c.compute(0.1, 0.2, 0.0, 0.1, 0.2, 0.0, coulomb_param_N=-40.0)
+    assert c.feedforward_term_A == pytest.approx(0.014)
+
+
+def test_zero_feedforward_is_exactly_eqs_35_36():
+    c0 = TrackingController(gains())
+    i0 = c0.compute(0.1005, 0.2, 1.0, 0.1, 0.15, 3.0)
+    c1 = TrackingController(gains())
+    assert c1.compute(0.1005, 0.2, 1.0, 0.1, 0.15, 3.0, coulomb_param_N=300.0) == i0
+    assert c1.feedforward_term_A == 0.0

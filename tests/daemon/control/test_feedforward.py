@@ -1,0 +1,57 @@
+"""The feed-forward design (daemon/control/feedforward.py) against the nonlinear plant it is made for."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from daemon.config import load_config
+from daemon.control.certificate import plant_params_for
+from daemon.control.controllers import ControllerKind
+from daemon.control.feedforward import design_feedforward, with_feedforward
+from daemon.control.gains import control_gains
+from daemon.experiments.compare import run_one
+from plant_emulator.linear import linear_params
+from plant_emulator.model import AxisPlant
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def ff(cfg):
+    return design_feedforward(cfg.axes["x"], plant_params_for(cfg), DT)
+
+
+@pytest.mark.parametrize("v", [0.1, -0.1, 0.2])
+def test_velocity_gain_is_the_plants_steady_speed_per_ampere(cfg, ff, v):
+    """Open loop, lap and play removed: a held current of v/K_v (+ friction through A K_p) runs the
+    rod at v within 6 % (K_v is the mean of both directions; the area ratio splits them ~ +-4 %)."""
+    plant = AxisPlant(linear_params(plant_params_for(cfg)), seed=1, initial_position_m=0.15 - 0.2 * v)
+    i = v * ff.velocity_ff_A_per_m_per_s + np.sign(v) * 150.0 * ff.friction_ff_A_per_N
+    vs = []
+    for k in range(400):
+        plant.step(i)
+        if k >= 300:
+            vs.append(plant.velocity_m_per_s)
+    assert np.mean(vs) == pytest.approx(v, rel=0.06)
+
+
+def test_designed_feedforward_cuts_the_unshifted_error(cfg, ff):
+    """The PD on the compare move, with and without the designed feed-forward: the lag (and the
+    unshifted error it makes) is what feed-forward removes on a flow-controlled valve."""
+    pd = control_gains(cfg.axes["x"], ControllerKind.PD, DT)
+    bare = run_one(cfg, ControllerKind.PD, "embedded", gains=replace(pd, velocity_ff_A_per_m_per_s=0.0,
+                                                                    accel_ff_A_per_m_per_s2=0.0,
+                                                                    friction_ff_A_per_N=0.0)).metrics
+    fed = run_one(cfg, ControllerKind.PD, "embedded", gains=with_feedforward(pd, ff, threshold=False)).metrics
+    print(f"unshifted RMS {bare.rms_position_unshifted_m * 1e3:.4f} -> {fed.rms_position_unshifted_m * 1e3:.4f} mm, "
+          f"lag {bare.lag_s * 1e3:.0f} -> {fed.lag_s * 1e3:.0f} ms")
+    assert fed.rms_position_unshifted_m < 0.3 * bare.rms_position_unshifted_m
+    assert fed.lag_s <= 0.002 < bare.lag_s
