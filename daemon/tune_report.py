@@ -35,9 +35,17 @@ class CertificateReport(TypedDict):
     skipped: list[str]
 
 
+class FeedForwardReport(TypedDict):
+    """The feed-forward and i_c design (``daemon.control.feedforward``): designed and in use (SI)."""
+    designed: dict[str, float]  # FeedForwardDesign.as_dict
+    in_use: dict[str, float]
+    band: dict[str, Any]  # step 4: the narrowest certified ramp band of i_c for the AFC in use
+
+
 class AxisTuneReport(PoleReport):
     design_inputs: dict[str, Any]
     certificate: NotRequired[dict[str, CertificateReport]]  # by control law; absent with --no-certificate
+    feedforward: NotRequired[FeedForwardReport]  # absent with --no-certificate (it needs the plant model)
 
 
 def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, AxisTuneReport]:
@@ -46,6 +54,7 @@ def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, AxisTu
         r: AxisTuneReport = {**pole_report(axis, cfg.sample_period_s), "design_inputs": axis.design.model_dump()}
         if certificate:
             r["certificate"] = certificate_report(cfg, name)
+            r["feedforward"] = feedforward_report(cfg, name)
         out[name] = r
     return out
 
@@ -73,6 +82,61 @@ def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, Certifica
             "skipped": list(cert.skipped),
         }
     return out
+
+
+def feedforward_report(cfg: DaemonConfig, axis_name: str) -> FeedForwardReport:
+    from dataclasses import replace
+
+    from daemon.control.certificate import plant_params_for
+    from daemon.control.controllers import ControllerKind
+    from daemon.control.feedforward import design_band, design_feedforward
+    from daemon.control.gains import control_gains
+
+    axis = cfg.axes[axis_name]
+    ff = design_feedforward(axis, plant_params_for(cfg), cfg.sample_period_s)
+    g = control_gains(axis, ControllerKind.AFC, cfg.sample_period_s)
+    band, tried = design_band(cfg, axis_name, replace(g, threshold_current_A=ff.threshold_current_A))
+    return {
+        "designed": ff.as_dict(),
+        "in_use": {"velocity_ff_A_per_m_per_s": g.velocity_ff_A_per_m_per_s,
+                   "accel_ff_A_per_m_per_s2": g.accel_ff_A_per_m_per_s2, "friction_ff_A_per_N": g.friction_ff_A_per_N,
+                   "threshold_current_A": g.threshold_current_A, "deadband_error_band_m": g.deadband_error_band_m},
+        "band": {"designed_m": band,
+                 "tried": [{"band_m": b, "worst_radius": r, "certified": ok} for b, r, ok in tried]},
+    }
+
+
+def format_feedforward(name: str, f: FeedForwardReport) -> list[str]:
+    d, u = f["designed"], f["in_use"]
+    lines = [f"axis {name}: feed-forward and deadband correction, designed from the plant's linearisation "
+             "(daemon/control/feedforward.py)",
+             f"  1. K_v = G_v(0), current -> velocity at {d['design_speed_m_per_s']:.2f} m/s mid-stroke (valve, "
+             f"cylinder, oil, friction; eqs. 2-4): {d['velocity_gain_m_per_s_per_A']:.3f} (m/s)/A",
+             f"  2. tau_v = -G_v'(0)/G_v(0) + dt/2 (spool, oil spring, zero-order hold): "
+             f"{d['velocity_lag_s'] * 1e3:.3f} ms",
+             f"  3. A K_p, blocked-rod force per ampere at null (null pressure gain K_q/K_c times the area): "
+             f"{d['force_gain_N_per_A']:.4g} N/A",
+             f"  4. i_th of eq. 34 = breakaway F_s/(A K_p) + the current that passes no flow (lap + play): "
+             f"{d['threshold_current_A'] * 1e3:.3f} mA",
+             "     i_c ramps over the narrowest band whose stiffness i_th/band keeps the AFC in use certified:"]
+    for t in f["band"]["tried"]:
+        k_ic = d["threshold_current_A"] / t["band_m"]
+        lines.append(f"       band {t['band_m'] * 1e3:.3f} mm: i_th/band {k_ic:.1f} A/m, "
+                     f"worst |z| {t['worst_radius']:.4f} -> {'certified' if t['certified'] else 'no'}")
+    b = f["band"]["designed_m"]
+    lines.append(f"     designed band: {'none certifies' if b is None else format(b * 1e3, '.3f') + ' mm'}")
+    rows = [("1/K_v            velocity feed-forward", "velocity_ff_A_per_m_per_s", 1e3, "mA/(m/s)"),
+            ("tau_v/K_v + M/(A K_p)  accel. feed-forward", "accel_ff_A_per_m_per_s2", 1e3, "mA/(m/s^2)"),
+            ("1/(A K_p)        friction feed-forward", "friction_ff_A_per_N", 1e3, "mA/N"),
+            ("i_th (eq. 34)", "threshold_current_A", 1e3, "mA")]
+    lines.append(f"  {'':44s}{'designed':>12s}{'in use':>12s}")
+    for label, key, scale, unit in rows:
+        lines.append(f"  {label:44s}{d[key] * scale:12.5g}{u[key] * scale:12.5g}  {unit}")
+    lines.append(f"  {'i_c ramp band':44s}{'-' if b is None else format(b * 1e3, '12.3f'):>12s}"
+                 f"{u['deadband_error_band_m'] * 1e3:12.3f}  mm")
+    lines.append("  (i_ff = v_d/K_v + tau_v a_d/K_v + (M a_d + a_hat sgn v_d)/(A K_p): the same for PD and AFC)")
+    lines.append("")
+    return lines
 
 
 def format_certificate(name: str, cert: dict[str, CertificateReport]) -> list[str]:
@@ -144,6 +208,8 @@ def format_tune(report: dict[str, AxisTuneReport]) -> str:
         lines.append("")
         if "certificate" in r:
             lines += format_certificate(name, r["certificate"])
+        if "feedforward" in r:
+            lines += format_feedforward(name, r["feedforward"])
     return "\n".join(lines)
 
 

@@ -23,6 +23,18 @@ measured one, so the friction term puts no relay into the loop; a_hat moves at t
 pole. In gains: ``velocity_ff = 1/K_v``, ``accel_ff = tau_v/K_v + M/(A*K_p)``, ``friction_ff =
 1/(A*K_p)``; all 0 reproduce eqs. 35-36 exactly.
 
+Deadband correction, two ways (``deadband_on_error``):
+
+- on the error, eq. 34 as the paper has it: i_c = i_th*sat(e/band). Inside the band this is loop
+  stiffness i_th/band on top of K1 (the certificate counts it), and outside it only ever less
+  current than K1 + i_th/band would give: under a stiffness bound it cannot beat a plain K1.
+- on the desired direction (our choice where the deadband is friction against the pressure gain):
+  i_c = i_th*sgn_s(v_d) while |v_d| < D_v, blending into the Coulomb feed-forward above it, as
+  eq. 15 blends static into sliding friction: lam = max(0, 1 - |v_d|/D_v),
+  i_f = sgn_s(v_d)*(lam*i_th + (1 - lam)*a_hat/(A*K_p)). The breakaway current is supplied when the
+  reference starts to move, from the reference, so it puts no relay and no stiffness into the loop;
+  at rest (v_d = 0) it is 0.
+
 Gains are SI inside: A/m, A/(m/s), A/(m/s^2); the config speaks mA.
 """
 
@@ -46,6 +58,8 @@ class ControlGains:
     accel_ff_A_per_m_per_s2: float = 0.0  # tau_v/K_v + M/(A K_p) (+ K3 for a PD given the AFC's a_d term)
     friction_ff_A_per_N: float = 0.0  # 1/(A K_p)
     friction_ff_velocity_m_per_s: float = 1e-3  # sgn(v_d) smoothed over +-this
+    deadband_on_error: bool = True  # True: eq. 34 on sgn(e); False: i_th on the desired direction (see above)
+    static_velocity_m_per_s: float = 0.02  # D_v of that blend (the observer's eq. 15 threshold)
 
 
 @dataclass(slots=True)
@@ -71,21 +85,29 @@ class TrackingController:
         self.velocity_term_A = g.k2_A_per_m_per_s * (v_d - v_hat)
         # K3 is 0 for the PD baseline, which then is exactly eq. 35.
         self.accel_term_A = g.k3_A_per_m_per_s2 * (a_d - acc_hat)
-        band = g.deadband_error_band_m
-        s = e / band if band > 0.0 else (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0))
-        if s > 1.0:
-            s = 1.0
-        elif s < -1.0:
-            s = -1.0
-        self.deadband_term_A = g.threshold_current_A * s
         ff = g.velocity_ff_A_per_m_per_s * v_d + g.accel_ff_A_per_m_per_s2 * a_d
-        if g.friction_ff_A_per_N != 0.0 and coulomb_param_N > 0.0:  # a_hat < 0 is a transient, not friction
-            sv = v_d / g.friction_ff_velocity_m_per_s
-            if sv > 1.0:
-                sv = 1.0
-            elif sv < -1.0:
-                sv = -1.0
-            ff += g.friction_ff_A_per_N * coulomb_param_N * sv
+        sv = v_d / g.friction_ff_velocity_m_per_s
+        if sv > 1.0:
+            sv = 1.0
+        elif sv < -1.0:
+            sv = -1.0
+        # a_hat < 0 is an observer transient, not friction
+        i_slide = g.friction_ff_A_per_N * coulomb_param_N if coulomb_param_N > 0.0 else 0.0
+        if g.deadband_on_error:
+            band = g.deadband_error_band_m
+            s = e / band if band > 0.0 else (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0))
+            if s > 1.0:
+                s = 1.0
+            elif s < -1.0:
+                s = -1.0
+            self.deadband_term_A = g.threshold_current_A * s
+            ff += i_slide * sv
+        else:
+            lam = 1.0 - abs(v_d) / g.static_velocity_m_per_s
+            if lam < 0.0:
+                lam = 0.0
+            self.deadband_term_A = lam * g.threshold_current_A * sv
+            ff += (1.0 - lam) * i_slide * sv
         self.feedforward_term_A = ff
         i = self.position_term_A + self.velocity_term_A + self.accel_term_A + self.deadband_term_A + ff
         self.unlimited_current_A = i

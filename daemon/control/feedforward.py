@@ -17,8 +17,10 @@ Step 3, A K_p: the blocked-rod force per ampere at null (rod held, pressures and
          the combined observer's Coulomb estimate a_hat (eq. 8) into the current that holds it, and
          M/(A K_p) is the same for the inertia (the acceleration feedback K3 of eq. 24 acts on the
          same path: K3 (a_d - acc_hat) is the loop's way to supply this current).
-Step 4, i_th of eq. 34: the valve's spool lap and torque-motor play, the current that passes no flow
-         (the quasi-static test's threshold on a machine); the ramp band of i_c is the narrowest
+Step 4, i_th of eq. 34: the current that breaks the rod away at rest, F_s/(A K_p) (static friction
+         against the pressure gain, the paper's explanation of the deadband) plus the valve's spool
+         lap and torque-motor play (current that passes no flow); on a machine, the quasi-static
+         test's threshold (``hydrotrack tune --from``). The ramp band of i_c is the narrowest
          whose small-error stiffness i_th/band keeps the law certified (``certificate``), so the
          correction never makes a gain stable only thanks to the deadband it corrects.
 
@@ -45,7 +47,7 @@ class FeedForwardDesign:
     velocity_ff_A_per_m_per_s: float  # 1/K_v
     accel_ff_A_per_m_per_s2: float  # tau_v/K_v + M/(A K_p)
     friction_ff_A_per_N: float  # 1/(A K_p)
-    threshold_current_A: float  # i_th (step 4): lap + play
+    threshold_current_A: float  # i_th (step 4): F_s/(A K_p) + lap + play
     mass_kg: float
 
     def as_dict(self) -> dict[str, float]:
@@ -90,7 +92,8 @@ def design_feedforward(axis: AxisConfig, plant_params, sample_period_s: float,
     akp = blocked_force_gain(lin(plant_params, mid, 0.0))
     m = axis.mechanics.mass_kg
     v = plant_params.valve
-    i_th = (v.lap_fraction + v.hysteresis_fraction) * v.rated_current_A
+    # Step 4: breakaway through the pressure gain, plus the current that passes no flow at all.
+    i_th = plant_params.friction.static_N / akp + (v.lap_fraction + v.hysteresis_fraction) * v.rated_current_A
     return FeedForwardDesign(design_speed_m_per_s, kv, tau_v, akp, 1.0 / kv, tau_v / kv + m / akp, 1.0 / akp,
                              i_th, m)
 

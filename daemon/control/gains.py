@@ -19,7 +19,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import asdict, dataclass
-from typing import TypedDict
+from typing import Any, TypedDict
 
 from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind
@@ -73,13 +73,15 @@ def control_gains(axis: AxisConfig, kind: ControllerKind, sample_period_s: float
     """The gains the loop runs: the config's where given, else the design's."""
     dg = design(axis, sample_period_s)
     c = axis.controller
-    common = {"threshold_current_A": c.threshold_current_mA * MA,
+    common: dict[str, Any] = {"threshold_current_A": c.threshold_current_mA * MA,
               "deadband_error_band_m": c.deadband_error_band_m,
               "current_limit_A": axis.valve.rated_current_mA * MA,
               "velocity_ff_A_per_m_per_s": c.velocity_ff_mA_per_m_per_s * MA,
               "accel_ff_A_per_m_per_s2": c.accel_ff_mA_per_m_per_s2 * MA,
               "friction_ff_A_per_N": c.friction_ff_mA_per_N * MA,
-              "friction_ff_velocity_m_per_s": c.friction_ff_velocity_m_per_s}
+              "friction_ff_velocity_m_per_s": c.friction_ff_velocity_m_per_s,
+              "deadband_on_error": c.deadband_correction == "error",
+              "static_velocity_m_per_s": axis.design.threshold_velocity_m_per_s}
     if kind is ControllerKind.PD:
         return ControlGains(kind, axis.pd.k1_mA_per_m * MA, axis.pd.k2_mA_per_m_per_s * MA, 0.0, **common)
     a = axis.afc

@@ -201,14 +201,17 @@ def loop_model(plant, gains: ControlGains, obs: ObserverParams, head_area_m2: fl
         w = force / obs.mass_kg
     acc = t["accel_weight"] * w if friction_state else w
     band = gains.deadband_error_band_m
-    k_ic = gains.threshold_current_A / band if band > 0.0 else 0.0
+    # i_c on the error is loop stiffness on its ramp; on the desired direction it is no loop term
+    k_ic = gains.threshold_current_A / band if band > 0.0 and gains.deadband_on_error else 0.0
     pos = np.zeros(m)
     pos[:n] = cx
     c = -(gains.k1_A_per_m + k_ic) * pos - gains.k2_A_per_m_per_s * v_hat - gains.k3_A_per_m_per_s2 * acc
-    if friction_state and gains.friction_ff_A_per_N != 0.0:
+    # (with the desired-direction i_c the Coulomb share is (1 - lam(v0)) of it, v_d = v0 here)
+    ff_share = 1.0 if gains.deadband_on_error else min(1.0, abs(v0) / gains.static_velocity_m_per_s)
+    if friction_state and gains.friction_ff_A_per_N != 0.0 and ff_share > 0.0:
         # The friction feed-forward's a_hat (eq. 8) is an observer state, so it is in the loop: at
         # speed sgn_s(v_d) = sgn(v0) and the term adds friction_ff * sgn * a_hat (a_hat > 0 there).
-        c = c + gains.friction_ff_A_per_N * t["sgn"] * a_post
+        c = c + ff_share * gains.friction_ff_A_per_N * t["sgn"] * a_post
     names = tuple(plant.state_names) + ("x_f",) + (("friction_z",) if friction_state else ()) + tuple(
         f"delay_{j + 1}" for j in range(d))
     ip = [plant.index(s) for s in ("p_head_Pa", "p_rod_Pa")]

@@ -29,18 +29,27 @@ def ff(cfg):
     return design_feedforward(cfg.axes["x"], plant_params_for(cfg), DT)
 
 
-@pytest.mark.parametrize("v", [0.1, -0.1, 0.2])
-def test_velocity_gain_is_the_plants_steady_speed_per_ampere(cfg, ff, v):
-    """Open loop, lap and play removed: a held current of v/K_v (+ friction through A K_p) runs the
-    rod at v within 6 % (K_v is the mean of both directions; the area ratio splits them ~ +-4 %)."""
+def _held_speed(cfg, ff, v: float) -> float:
     plant = AxisPlant(linear_params(plant_params_for(cfg)), seed=1, initial_position_m=0.15 - 0.2 * v)
-    i = v * ff.velocity_ff_A_per_m_per_s + np.sign(v) * 150.0 * ff.friction_ff_A_per_N
+    fr = plant_params_for(cfg).friction
+    f_N = fr.coulomb_N + fr.viscous_N_s_per_m * abs(v)
+    i = v * ff.velocity_ff_A_per_m_per_s + np.sign(v) * f_N * ff.friction_ff_A_per_N
     vs = []
     for k in range(400):
         plant.step(i)
         if k >= 300:
             vs.append(plant.velocity_m_per_s)
-    assert np.mean(vs) == pytest.approx(v, rel=0.06)
+    return float(np.mean(vs))
+
+
+@pytest.mark.parametrize("v", [0.1, 0.2])
+def test_velocity_gain_is_the_plants_steady_speed_per_ampere(cfg, ff, v):
+    """Open loop, lap and play removed: a held current of v/K_v + F(v)/(A K_p) runs the rod at v: the
+    mean of both directions within 3 % (K_v is that mean), each direction within 10 % (a single-rod
+    cylinder's area ratio splits them)."""
+    out, back = _held_speed(cfg, ff, v), _held_speed(cfg, ff, -v)
+    assert 0.5 * (out - back) == pytest.approx(v, rel=0.03)
+    assert out == pytest.approx(v, rel=0.10) and back == pytest.approx(-v, rel=0.10)
 
 
 def test_designed_feedforward_cuts_the_unshifted_error(cfg, ff):

@@ -1,13 +1,9 @@
 """Every gain set the config ships, certified on the plant of config/plant.toml (daemon.control.certificate).
 
-On the plant as calibrated today no gain set with K2 >= 0 passes: at 0.02 m/s mid-stroke the oil-spring
-mode is itself unstable (Stribeck slope of the friction, about -1.5 kN s/m with the bristle dynamics,
-against a flow-pressure coefficient that is almost zero at a small opening: zeta_h = -0.002), and
-through the valve, hold and velocity filter a PD's velocity feedback lags there by more than 180 deg
-at zero delay; the shipped PD is also at |z| = 1.014 at rest (87 Hz) at zero delay, the AFC designed
-with the model at 1.02-1.04. The full certificates are strict xfails: they fail the suite the day a
-gain set or the plant recalibration (issue 14, item 1) makes them pass, so the mark has to go then.
-What holds today is tested plainly: both shipped laws certified at one and two samples of delay.
+Certified: every pole of the linear loop within |z| <= 0.99 at 0, 1 and 2 samples of delay at every
+operating point, and no limit cycle in the step and hold with lap and play removed. On the plant as
+recalibrated (issue 14, item 1) the designed gains (daemon/control/stiffness_design.py) pass; these
+were strict xfails on the old plant, where no gain set with K2 >= 0 was certifiable at zero delay.
 """
 
 from __future__ import annotations
@@ -23,14 +19,6 @@ from daemon.control.gains import control_gains
 from daemon.control.limit_cycle import hold_ripple
 
 CONFIG = Path(__file__).resolve().parents[3] / "config"
-# raises=AssertionError: only the certificate's own verdict counts as the expected failure; a crash in
-# certify() (a TypeError, a changed signature) fails the suite instead of hiding behind the mark.
-NOT_YET = pytest.mark.xfail(strict=True, raises=AssertionError,
-                            reason="no gain set with K2 >= 0 is certifiable on the present plant "
-                                   "at 0.02 m/s and zero delay (see the module docstring)")
-
-
-@NOT_YET
 @pytest.mark.parametrize("config", ["hydrotrack.toml", "hardware.example.toml"])
 @pytest.mark.parametrize("kind", [ControllerKind.PD, ControllerKind.AFC])
 def test_shipped_gains_are_certified(config, kind):
@@ -49,8 +37,8 @@ def test_shipped_gains_are_certified(config, kind):
 @pytest.mark.parametrize("config", ["hydrotrack.toml", "hardware.example.toml"])
 @pytest.mark.parametrize("kind", [ControllerKind.PD, ControllerKind.AFC])
 def test_shipped_gains_are_certified_with_one_or_two_samples_of_delay(config, kind):
-    """What does hold today: both shipped laws, at the real-time emulator's delay of one or two
-    samples, at every operating point, and no limit cycle with lap and play removed at 0-2 samples."""
+    """Both shipped laws, at the real-time emulator's delay of one or two samples, at every operating
+    point, and no limit cycle with lap and play removed at one and two samples of delay too."""
     cfg = load_config(CONFIG / config)
     for name, axis in cfg.axes.items():
         gains = control_gains(axis, kind, cfg.sample_period_s)

@@ -112,8 +112,9 @@ def test_json_output_matches_the_metrics(runs, capsys, tmp_path):
 
 
 def test_gain_search_disqualifies_a_limit_cycling_pd(cfg):
-    """The paper's Table II PD rings on this plant (98 Hz resonance); the searched PD settles."""
-    paper = _evaluate((cfg, ControllerKind.PD, "embedded", (), (1.0e4, 110.0, 0.0), 0.25e-3, 0.15))
-    tuned = _evaluate((cfg, ControllerKind.PD, "embedded", (), (2.0e4, 2.5, 0.0), 0.25e-3, 0.15))
-    assert not paper.settled and paper.hold_ripple_m > 1e-3
-    assert tuned.settled and tuned.score < 0.1e-3
+    """A PD five times stiffer than the design rings on this plant (|z| > 1); the designed PD settles.
+    (On the plant before issue 14's recalibration the Table II PD was the ringing one; it is certified now.)"""
+    stiff = _evaluate((cfg, ControllerKind.PD, "embedded", (), (5.0e4, 33.33, 0.0), 0.25e-3, 0.15))
+    designed = _evaluate((cfg, ControllerKind.PD, "embedded", (), (11300.0, 33.33, 0.0), 0.25e-3, 0.15))
+    assert not stiff.settled and stiff.hold_ripple_m > 1e-3
+    assert designed.settled and designed.score < 0.1e-3
