@@ -116,5 +116,7 @@ def test_gain_search_disqualifies_a_limit_cycling_pd(cfg):
     (On the plant before issue 14's recalibration the Table II PD was the ringing one; it is certified now.)"""
     stiff = _evaluate((cfg, ControllerKind.PD, "embedded", (), (5.0e4, 33.33, 0.0), 0.25e-3, 0.15))
     designed = _evaluate((cfg, ControllerKind.PD, "embedded", (), (11300.0, 33.33, 0.0), 0.25e-3, 0.15))
-    assert not stiff.settled and stiff.hold_ripple_m > 1e-3
+    paper = _evaluate((cfg, ControllerKind.PD, "embedded", (), (1.0e4, 110.0, 0.0), 0.25e-3, 0.15))
+    assert not stiff.settled and stiff.hold_ripple_m > 1e-3 and stiff.score == float("inf")
     assert designed.settled and designed.score < 0.1e-3
+    assert paper.settled and paper.score < 0.2e-3
