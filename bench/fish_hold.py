@@ -23,7 +23,7 @@ import numpy as np
 
 from bench import BenchOptions, benchmark
 
-WINDOW_S = 0.2
+WINDOW_S = 0.1
 MAX_PP_COUNTS = 2.0
 MAX_PP_mA = 1.0
 MAX_FINAL_COUNTS = 2.0

@@ -129,6 +129,23 @@ def linear_plants(axis: AxisConfig, plant_params, speeds_m_per_s: Sequence[float
     return plants, skipped
 
 
+def variant_plants(cfg: DaemonConfig, axis_name: str, speeds_m_per_s: Sequence[float] = SPEEDS_M_PER_S
+                   ) -> tuple[list, list[str]]:
+    """``linear_plants`` of the nominal plant and of every robustness variant the plant model
+    declares (``robustness_variants``: payload, seals, supply, oil temperature), pooled: a gain set
+    certified on these is certified, gains unchanged, on every one of those machines."""
+    import hal
+
+    nominal = plant_params_for(cfg)
+    plants: list = []
+    skipped: list[str] = []
+    for v in hal.plant_model().robustness_variants(nominal):
+        p, s = linear_plants(cfg.axes[axis_name], plant_params_for(cfg, v.plant_set), speeds_m_per_s)
+        plants += p
+        skipped += [f"{v.name}: {x}" for x in s]
+    return plants, skipped
+
+
 def certify_linear(axis: AxisConfig, gains: ControlGains, plant_params, sample_period_s: float,
                    speeds_m_per_s: Sequence[float] = SPEEDS_M_PER_S, delays: Sequence[int] = DELAYS,
                    radius_limit: float = RADIUS_LIMIT, with_margins: bool = True,

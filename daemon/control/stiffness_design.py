@@ -10,9 +10,11 @@ than a PD does; the design tests exactly that, with the same procedure for both 
 1. for every (K3, K2) of the grid (the PD: K3 = 0 and as many K2 values, so both laws get the same
    number of certificate evaluations: equal design effort), the largest K1 whose loop is certified
    (``certificate.certify_linear``: every pole |z| <= 0.99 at 0-2 samples of delay, at every
-   operating point; bisection in log K1, the slow position pole bounding it from below);
-2. K1 = ``MARGIN`` * K1_max: a gain margin of 1/0.8 (1.9 dB) inside the certificate's boundary, for
-   the plants that differ from the nominal one (payload, seals, supply, oil temperature);
+   operating point) on the nominal plant *and on every robustness variant* the plant model declares
+   (payload +-50 %, seals new and worn, supply -20 %, oil at 20 and 60 C: ``variant_plants``), with
+   the gains unchanged; bisection in log K1, the slow position pole bounding it from below;
+2. K1 = ``MARGIN`` * K1_max: a gain margin of 1/0.9 (0.9 dB) inside that boundary, for what the
+   variants do not cover;
 3. the hold budget: at rest the rod may sit on a count boundary of the position sensor and dither
    by one count q; the velocity filter turns that step into k_v q for a sample, so a one-count
    dither costs (K1 + 2 K2 k_v) q of current peak to peak, which must stay within ``HOLD_PP_A``
@@ -37,7 +39,7 @@ K2_GRID_mA = (0.0, 25.0, 50.0, 100.0, 150.0)  # mA/(m/s); Table II's 110 inside 
 PD_K2_GRID_mA = tuple(float(v) for v in np.linspace(0.0, 200.0, len(K3_GRID_mA) * len(K2_GRID_mA)))
 K1_RANGE_mA = (3.0e3, 1.0e5)
 BISECTIONS = 12
-MARGIN = 0.8
+MARGIN = 0.9
 HOLD_PP_A = 1.0e-3
 
 
@@ -68,13 +70,14 @@ def hold_pp_A(k1_mA: float, k2_mA: float, velocity_gain_rad_s: float, count_m: f
 
 def design_stiffness(cfg: DaemonConfig, axis_name: str, base: ControlGains, plants=None,
                      count_m: float = 25e-6) -> StiffnessDesign:
-    """Steps 1-3 for ``base.kind`` (``base`` supplies everything but K1-K3: feed-forward, i_c)."""
-    from daemon.control.certificate import RADIUS_LIMIT, linear_plants, plant_params_for
+    """Steps 1-3 for ``base.kind`` (``base`` supplies everything but K1-K3: feed-forward, i_c).
+    ``plants`` default: the nominal plant and every robustness variant (``certificate.variant_plants``)."""
+    from daemon.control.certificate import RADIUS_LIMIT, variant_plants
 
     axis = cfg.axes[axis_name]
     dt = cfg.sample_period_s
     if plants is None:
-        plants = linear_plants(axis, plant_params_for(cfg))
+        plants = variant_plants(cfg, axis_name)
     afc = base.kind is ControllerKind.AFC
     pairs = ([(k3, k2) for k3 in K3_GRID_mA for k2 in K2_GRID_mA] if afc else [(0.0, k2) for k2 in PD_K2_GRID_mA])
     n_eval = 0
