@@ -80,7 +80,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             return 2
         print(json.dumps(proposal, indent=2) if args.json else format_proposal(proposal))
         return 0
-    report = tune_report(cfg, certificate=not args.no_certificate)
+    report = tune_report(cfg, certificate=not args.no_certificate, stiffness=args.design)
     print(json.dumps(report, indent=2) if args.json else format_tune(report))
     if args.plot is not None:
         from daemon.tune_plots import MatplotlibMissing, loop_plots
@@ -221,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the open loop's Bode and Nyquist plots, margins marked, into DIR (matplotlib)")
     t.add_argument("--no-certificate", action="store_true",
                    help="leave out the stability certificate (linear loop model and lap-free hold run)")
+    t.add_argument("--design", action="store_true",
+                   help="also run the gain design on the certificate for both laws (stiffest certified K1 "
+                        "over the (K3, K2) grid, on every plant variant; ~1-2 min): its tables and result")
     t.set_defaults(func=cmd_tune)
 
     for name, kind in (("tune-pd", "pd"), ("tune-afc", "afc")):

@@ -46,17 +46,65 @@ class AxisTuneReport(PoleReport):
     design_inputs: dict[str, Any]
     certificate: NotRequired[dict[str, CertificateReport]]  # by control law; absent with --no-certificate
     feedforward: NotRequired[FeedForwardReport]  # absent with --no-certificate (it needs the plant model)
+    stiffness_design: NotRequired[dict[str, dict[str, Any]]]  # by law, with --design
 
 
-def tune_report(cfg: DaemonConfig, certificate: bool = True) -> dict[str, AxisTuneReport]:
+def tune_report(cfg: DaemonConfig, certificate: bool = True, stiffness: bool = False) -> dict[str, AxisTuneReport]:
     out: dict[str, AxisTuneReport] = {}
+    done: dict[str, dict[str, dict[str, Any]]] = {}  # axes configured alike are designed once
     for name, axis in cfg.axes.items():
         r: AxisTuneReport = {**pole_report(axis, cfg.sample_period_s), "design_inputs": axis.design.model_dump()}
         if certificate:
             r["certificate"] = certificate_report(cfg, name)
             r["feedforward"] = feedforward_report(cfg, name)
+        if stiffness:
+            key = axis.model_dump_json()
+            if key not in done:
+                done[key] = stiffness_report(cfg, name)
+            r["stiffness_design"] = done[key]
         out[name] = r
     return out
+
+
+def stiffness_report(cfg: DaemonConfig, axis_name: str) -> dict[str, dict[str, Any]]:
+    """``daemon.control.stiffness_design`` for both laws, with the config's feed-forward and i_c."""
+    from dataclasses import asdict
+
+    from daemon.control.certificate import variant_plants
+    from daemon.control.controllers import ControllerKind
+    from daemon.control.gains import control_gains
+    from daemon.control.stiffness_design import design_stiffness
+
+    axis = cfg.axes[axis_name]
+    plants = variant_plants(cfg, axis_name)
+    out = {}
+    for kind in ControllerKind:
+        d = design_stiffness(cfg, axis_name, control_gains(axis, kind, cfg.sample_period_s), plants)
+        out[kind.value] = {**asdict(d), "kind": kind.value}
+    return out
+
+
+def format_stiffness(name: str, sd: dict[str, dict[str, Any]],
+                     cfg_gains: dict[str, tuple[float, float, float]]) -> list[str]:
+    from daemon.control.stiffness_design import HOLD_PP_A, MARGIN
+
+    lines = [f"axis {name}: gain design on the certificate (daemon/control/stiffness_design.py): for each (K3, K2), "
+             "the largest K1 certified on the nominal plant and every robustness variant (bisection); K1 = "
+             f"{MARGIN} K1_max; the stiffest whose one-count hold dither (K1 + 2 K2 k_v) q <= {HOLD_PP_A * 1e3:g} mA"]
+    for kind, d in sd.items():
+        lines.append(f"  {kind.upper()} ({d['evaluations']} certificate evaluations): K1_max (mA/m) by K3 (rows, "
+                     "mA/(m/s^2)) and K2 (mA/(m/s)):")
+        k3s = sorted({r[0] for r in d["table"]})
+        for k3 in k3s:
+            row = [r for r in d["table"] if r[0] == k3]
+            cells = "  ".join(f"K2 {r[1]:5.1f}: {r[2]:6.0f}" for r in row)
+            lines.append(f"    K3 {k3:4.2f}  {cells}")
+        used = cfg_gains.get(kind)
+        lines.append(f"    designed: K1 {d['k1_mA_per_m']:.0f} (K1_max {d['k1_max_mA_per_m']:.0f}), K2 "
+                     f"{d['k2_mA_per_m_per_s']:.2f}, K3 {d['k3_mA_per_m_per_s2']:.2f}; worst |z| {d['radius']:.4f}"
+                     + (f"; in use K1 {used[0]:.0f}, K2 {used[1]:.2f}, K3 {used[2]:.2f}" if used else ""))
+    lines.append("")
+    return lines
 
 
 def certificate_report(cfg: DaemonConfig, axis_name: str) -> dict[str, CertificateReport]:
@@ -95,12 +143,15 @@ def feedforward_report(cfg: DaemonConfig, axis_name: str) -> FeedForwardReport:
     axis = cfg.axes[axis_name]
     ff = design_feedforward(axis, plant_params_for(cfg), cfg.sample_period_s)
     g = control_gains(axis, ControllerKind.AFC, cfg.sample_period_s)
-    band, tried = design_band(cfg, axis_name, replace(g, threshold_current_A=ff.threshold_current_A))
+    # the band of eq. 34's error mode (in the desired-velocity mode i_c is no loop term at all)
+    band, tried = design_band(cfg, axis_name, replace(g, threshold_current_A=ff.threshold_current_A,
+                                                      deadband_on_error=True))
     return {
         "designed": ff.as_dict(),
         "in_use": {"velocity_ff_A_per_m_per_s": g.velocity_ff_A_per_m_per_s,
                    "accel_ff_A_per_m_per_s2": g.accel_ff_A_per_m_per_s2, "friction_ff_A_per_N": g.friction_ff_A_per_N,
-                   "threshold_current_A": g.threshold_current_A, "deadband_error_band_m": g.deadband_error_band_m},
+                   "threshold_current_A": g.threshold_current_A, "deadband_error_band_m": g.deadband_error_band_m,
+                   "deadband_on_error": float(g.deadband_on_error)},
         "band": {"designed_m": band,
                  "tried": [{"band_m": b, "worst_radius": r, "certified": ok} for b, r, ok in tried]},
     }
@@ -118,13 +169,15 @@ def format_feedforward(name: str, f: FeedForwardReport) -> list[str]:
              f"{d['force_gain_N_per_A']:.4g} N/A",
              f"  4. i_th of eq. 34 = breakaway F_s/(A K_p) + the current that passes no flow (lap + play): "
              f"{d['threshold_current_A'] * 1e3:.3f} mA",
-             "     i_c ramps over the narrowest band whose stiffness i_th/band keeps the AFC in use certified:"]
+             "     eq. 34 on the error (sgn(x_d - x) ramped over a band) is loop stiffness i_th/band; the narrowest",
+             "     band that keeps the AFC in use certified on the nominal plant (desired-velocity mode: none):"]
     for t in f["band"]["tried"]:
         k_ic = d["threshold_current_A"] / t["band_m"]
         lines.append(f"       band {t['band_m'] * 1e3:.3f} mm: i_th/band {k_ic:.1f} A/m, "
                      f"worst |z| {t['worst_radius']:.4f} -> {'certified' if t['certified'] else 'no'}")
     b = f["band"]["designed_m"]
-    lines.append(f"     designed band: {'none certifies' if b is None else format(b * 1e3, '.3f') + ' mm'}")
+    lines.append(f"     designed band: {'none certifies' if b is None else format(b * 1e3, '.3f') + ' mm'}; in use: "
+                 f"{'eq. 34 on the error' if u.get('deadband_on_error', True) else 'i_th on the desired direction'}")
     rows = [("1/K_v            velocity feed-forward", "velocity_ff_A_per_m_per_s", 1e3, "mA/(m/s)"),
             ("tau_v/K_v + M/(A K_p)  accel. feed-forward", "accel_ff_A_per_m_per_s2", 1e3, "mA/(m/s^2)"),
             ("1/(A K_p)        friction feed-forward", "friction_ff_A_per_N", 1e3, "mA/N"),
@@ -134,7 +187,8 @@ def format_feedforward(name: str, f: FeedForwardReport) -> list[str]:
         lines.append(f"  {label:44s}{d[key] * scale:12.5g}{u[key] * scale:12.5g}  {unit}")
     lines.append(f"  {'i_c ramp band':44s}{'-' if b is None else format(b * 1e3, '12.3f'):>12s}"
                  f"{u['deadband_error_band_m'] * 1e3:12.3f}  mm")
-    lines.append("  (i_ff = v_d/K_v + tau_v a_d/K_v + (M a_d + a_hat sgn v_d)/(A K_p): the same for PD and AFC)")
+    lines.append("  (i_ff = v_d/K_v + tau_v a_d/K_v + (M a_d + a_hat sgn v_d)/(A K_p): the same for PD and AFC; the")
+    lines.append("   AFC's K3 a_d is part of the a_d term, so its configured a_d feed-forward is the design less K3)")
     lines.append("")
     return lines
 
@@ -210,6 +264,10 @@ def format_tune(report: dict[str, AxisTuneReport]) -> str:
             lines += format_certificate(name, r["certificate"])
         if "feedforward" in r:
             lines += format_feedforward(name, r["feedforward"])
+        if "stiffness_design" in r:
+            in_use = {"pd": (pd["k1_A_per_m"] * 1e3, pd["k2_A_per_m_per_s"] * 1e3, 0.0),
+                      "afc": (afc["k1_A_per_m"] * 1e3, afc["k2_A_per_m_per_s"] * 1e3, afc["k3_A_per_m_per_s2"] * 1e3)}
+            lines += format_stiffness(name, r["stiffness_design"], in_use)
     return "\n".join(lines)
 
 
