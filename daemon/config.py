@@ -173,6 +173,9 @@ class Controller(_Strict):
         0.0, ge=0, le=10.0, description="1/(A K_p): current per newton of the observer's friction estimate")
     friction_ff_velocity_m_per_s: float = Field(
         1.0e-3, gt=0, le=1.0, description="sgn(v_d) of the friction feed-forward ramps over +-this")
+    rest_deadzone_m: float = Field(
+        0.0, ge=0, le=0.01, description="desired_velocity mode: at rest, i_th on sgn(x_d - x) beyond this error "
+                                        "(ramped in over as much again); 0: off")
     deadband_correction: Literal["error", "desired_velocity"] = Field(
         "error", description="i_c of eq. 34 on sgn(x_d - x) (the paper's), or i_th on sgn(v_d) while "
                              "|v_d| < design.threshold_velocity_m_per_s (daemon/control/controllers.py)")

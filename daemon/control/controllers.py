@@ -23,7 +23,7 @@ measured one, so the friction term puts no relay into the loop; a_hat moves at t
 pole. In gains: ``velocity_ff = 1/K_v``, ``accel_ff = tau_v/K_v + M/(A*K_p)``, ``friction_ff =
 1/(A*K_p)``; all 0 reproduce eqs. 35-36 exactly.
 
-Deadband correction, two ways (``deadband_on_error``):
+Deadband correction, two ways (``deadband_on_error``), and a third at rest (``rest_deadzone_m``):
 
 - on the error, eq. 34 as the paper has it: i_c = i_th*sat(e/band). Inside the band this is loop
   stiffness i_th/band on top of K1 (the certificate counts it), and outside it only ever less
@@ -34,6 +34,9 @@ Deadband correction, two ways (``deadband_on_error``):
   i_f = sgn_s(v_d)*(lam*i_th + (1 - lam)*a_hat/(A*K_p)). The breakaway current is supplied when the
   reference starts to move, from the reference, so it puts no relay and no stiffness into the loop;
   at rest (v_d = 0) it is 0.
+- at rest, stuck short (``rest_deadzone_m`` > 0, desired-velocity mode only): with v_d = 0 and
+  |e| > dz, i_c = i_th*sgn(e)*min(1, (|e| - dz)/dz). Zero within +-dz (one sensor count), so the
+  small-signal loop is untouched; it breaks the rod away when K1 e alone is below the Coulomb current.
 
 Gains are SI inside: A/m, A/(m/s), A/(m/s^2); the config speaks mA.
 """
@@ -60,6 +63,7 @@ class ControlGains:
     friction_ff_velocity_m_per_s: float = 1e-3  # sgn(v_d) smoothed over +-this
     deadband_on_error: bool = True  # True: eq. 34 on sgn(e); False: i_th on the desired direction (see above)
     static_velocity_m_per_s: float = 0.02  # D_v of that blend (the observer's eq. 15 threshold)
+    rest_deadzone_m: float = 0.0  # > 0: at rest, i_th on sgn(e) beyond this error (see above); 0: off
 
 
 @dataclass(slots=True)
@@ -108,6 +112,16 @@ class TrackingController:
                 lam = 0.0
             self.deadband_term_A = lam * g.threshold_current_A * sv
             ff += (1.0 - lam) * i_slide * sv
+            dz = g.rest_deadzone_m
+            if dz > 0.0 and v_d == 0.0:
+                # At rest, stuck short of the target by more than the deadzone: the breakaway current
+                # on the error's sign, ramped in over a second deadzone width. Zero within +-dz, so the
+                # small-signal loop (the certificate's) is untouched.
+                r = (abs(e) - dz) / dz
+                if r > 0.0:
+                    if r > 1.0:
+                        r = 1.0
+                    self.deadband_term_A = g.threshold_current_A * (r if e > 0.0 else -r)
         self.feedforward_term_A = ff
         i = self.position_term_A + self.velocity_term_A + self.accel_term_A + self.deadband_term_A + ff
         self.unlimited_current_A = i

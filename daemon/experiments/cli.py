@@ -27,6 +27,7 @@ REALTIME_HELP = ("run in real time: the emulator started for the run is in real 
 
 def cmd_experiment_compare(args: argparse.Namespace) -> int:
     from daemon.experiments import compare as cmp
+    from daemon.experiments import compare_moves as moves
     from daemon.experiments.session import ExperimentAborted, ExperimentRefused
     from daemon.progress import TaskProgress
     from hal import HalError
@@ -34,10 +35,10 @@ def cmd_experiment_compare(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     hal_name = args.hal or cfg.hal.backend
     try:
-        plan = cmp.move_plan(cfg, args.move)
+        plan = moves.move_plan(cfg, args.move)
         with TaskProgress(f"compare ({args.move} move): AFC, equal-effort PD, Table II PD through HAL {hal_name}",
                           None, "") as bar:
-            runs = cmp.compare(cfg, hal_name, args.plant_set, realtime=args.realtime, move=args.move)
+            runs = cmp.compare(cfg, hal_name, args.plant_set, realtime=args.realtime, plan=plan)
             bar.done()
     except (ExperimentRefused, ExperimentAborted) as exc:
         print(f"hydrotrack experiment compare: {exc}", file=sys.stderr)
@@ -45,7 +46,7 @@ def cmd_experiment_compare(args: argparse.Namespace) -> int:
     except HalError as exc:  # the HAL, or the emulator process started for the run
         print(f"hydrotrack experiment compare: HAL {hal_name}: {exc}", file=sys.stderr)
         return UNREACHABLE
-    s = cmp.summary(runs, plan, args.move, cfg.sample_period_s, cmp.ideal_response_rms_m(cfg, plan))
+    s = cmp.summary(runs, plan, args.move, cfg.sample_period_s, moves.ideal_response_rms_m(cfg, plan))
     if args.json:
         print(json.dumps(s, indent=2))
     else:

@@ -10,9 +10,9 @@ Three laws run each move (issue 14, "a fair comparison"):
   only the feedback half is the AFC's to claim);
 - ``pd_table2``: the paper's Table II PD (K1 1e4 mA/m, K2 110 mA/(m/s)) with that same feed-forward.
 
-Moves: ``paper`` ([experiments.compare]), ``demanding`` (a second, longer move the other way whose
-ideal eq. 32 response, omega_n 100 rad/s and zeta 0.7, has the paper's 0.047 mm by eq. 33:
-``demanding_plan``) and ``near-limit`` (``near_limit.plan``, the paper's Fig. 20 move).
+Moves (``compare_moves``): ``paper`` ([experiments.compare]), ``demanding`` (a second, longer move the
+other way whose ideal eq. 32 response, omega_n 100 rad/s and zeta 0.7, has the paper's 0.047 mm by
+eq. 33) and ``near-limit`` (``near_limit.plan``, the paper's Fig. 20 move).
 
 Velocity error: on a backend with ground truth (an emulated plant, in lockstep) against the plant's
 true velocity; otherwise against an off-line, delay-free differentiator of the measured position, as
@@ -28,8 +28,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TypedDict
 
-import numpy as np
-
 from daemon.config import DaemonConfig
 from daemon.control.controllers import ControlGains, ControllerKind
 from daemon.control.gains import control_gains
@@ -42,13 +40,10 @@ from daemon.experiments.session import experiment_session
 
 #: The laws every compare runs, in the order of the table.
 LAWS = ("afc", "pd", "pd_table2")
-MOVES = ("paper", "demanding", "near-limit")
 #: Paper Table II PD, mA/m and mA/(m/s).
 TABLE2_PD_mA = (1.0e4, 110.0)
 #: "In position" for the compare's settling time: 0.1 mm (issue 14), four 25 um sensor counts.
 IN_POSITION_TOLERANCE_M = 1.0e-4
-#: The paper's ideal eq. 32 response on its move, by eq. 33 (section VII).
-PAPER_IDEAL_RMS_M = 0.047e-3
 SENSOR_COUNT_M = 25.0e-6  # the position sensor's resolution (paper: Temposonics, 0.025 mm)
 
 
@@ -67,71 +62,6 @@ def law_gains(cfg: DaemonConfig, law: str, axis_name: str | None = None) -> tupl
         k1, k2 = TABLE2_PD_mA
         return ControllerKind.PD, replace(pd, k1_A_per_m=k1 * 1e-3, k2_A_per_m_per_s=k2 * 1e-3)
     raise ValueError(f"unknown law {law!r} (laws: {', '.join(LAWS)})")
-
-
-def ideal_response_rms_m(cfg: DaemonConfig, plan: MovePlan) -> float:
-    """Eq. 33 of the ideal eq. 32 response (x/x_d = w^2/(s^2 + 2 zeta w s + w^2), the design's omega_n
-    and zeta) to the move's quintic, sampled like the experiment (exact ZOH discretisation)."""
-    from daemon.control.loop_model import zoh
-    from daemon.control.metrics import lag_compensated_rms
-    from daemon.control.trajectory import QuinticSegment
-
-    e = cfg.experiments.compare
-    d = cfg.axes[e.axis].design
-    wn, z, dt = d.natural_frequency_rad_s, d.damping_ratio, cfg.sample_period_s
-    ad, bd = zoh(np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]]), np.array([0.0, wn * wn]), dt)
-    seg = QuinticSegment.plan(plan.hold_before_s, plan.duration_s, 0.0, 0.0, 0.0, plan.target_m - plan.start_m)
-    n = int(round(plan.total_s / dt)) + 1
-    t = np.arange(n) * dt
-    xd = np.empty(n)
-    for k in range(n):
-        seg.evaluate(min(max(t[k], plan.hold_before_s), plan.hold_before_s + plan.duration_s))
-        xd[k] = seg.position_m
-    s = np.zeros(2)
-    x = np.empty(n)
-    for k in range(n):
-        x[k] = s[0]
-        s = ad @ s + bd * xd[k]
-    window = (plan.hold_before_s, plan.hold_before_s + plan.duration_s + e.settle_window_s)
-    return lag_compensated_rms(t, x, xd, window, e.max_lag_s)[0]
-
-
-def demanding_plan(cfg: DaemonConfig) -> MovePlan:
-    """The second compare move: 150 mm the other way (retracting: the rod side's area), with the
-    transition time whose ideal eq. 32 response gives the paper's 0.047 mm (bisection; eq. 33 of
-    that response falls as the move slows). Refused if it would break the axis's limits."""
-    from daemon.control.trajectory import rest_to_rest_duration_s
-    from daemon.experiments.session import ExperimentRefused
-
-    e = cfg.experiments.compare
-    lim = cfg.axes[e.axis].limits
-    start, target = min(lim.soft_max_m - 0.07, 0.22), max(lim.soft_min_m + 0.06, 0.07)
-    base = MovePlan(start, target, e.duration_s, e.hold_before_s, e.hold_after_s)
-    lo, hi = 0.05, 20.0
-    for _ in range(40):
-        mid = math.sqrt(lo * hi)
-        if ideal_response_rms_m(cfg, replace(base, duration_s=mid)) > PAPER_IDEAL_RMS_M:
-            lo = mid
-        else:
-            hi = mid
-    plan = replace(base, duration_s=round(hi, 3))
-    t_min = rest_to_rest_duration_s(abs(target - start), lim.velocity_m_per_s, lim.accel_m_per_s2)
-    if plan.duration_s < t_min:
-        raise ExperimentRefused(f"the demanding move needs {plan.duration_s:.3f} s, under the limits' {t_min:.3f} s")
-    return plan
-
-
-def move_plan(cfg: DaemonConfig, move: str) -> MovePlan:
-    if move == "paper":
-        return MovePlan.from_experiment(cfg.experiments.compare)
-    if move == "demanding":
-        return demanding_plan(cfg)
-    if move == "near-limit":
-        from daemon.experiments.near_limit import plan
-
-        s = cfg.experiments.near_limit.model_copy(update={"axis": cfg.experiments.compare.axis})
-        return plan(cfg, s)[0]
-    raise ValueError(f"unknown move {move!r} (moves: {', '.join(MOVES)})")
 
 
 def metrics_of(rec: Recording, cfg: DaemonConfig, plan: MovePlan) -> TrackingMetrics:
@@ -158,9 +88,10 @@ def run_one(cfg: DaemonConfig, kind: ControllerKind, hal_name: str, plant_set: S
 
 
 def compare(cfg: DaemonConfig, hal_name: str, plant_set: Sequence[str] = (), realtime: bool = False,
-            move: str = "paper", laws: Sequence[str] = LAWS) -> dict[str, ControllerRun]:
-    """Every law on the same move, each from a freshly opened backend with the same seed."""
-    plan = move_plan(cfg, move)
+            plan: MovePlan | None = None, laws: Sequence[str] = LAWS) -> dict[str, ControllerRun]:
+    """Every law on the same move (default the paper's; others: ``compare_moves.move_plan``), each from
+    a freshly opened backend with the same seed."""
+    plan = plan or MovePlan.from_experiment(cfg.experiments.compare)
     out = {}
     for law in laws:
         kind, gains = law_gains(cfg, law)

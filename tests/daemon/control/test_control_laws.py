@@ -113,3 +113,25 @@ def test_zero_feedforward_is_exactly_eqs_35_36():
     c1 = TrackingController(gains())
     assert c1.compute(0.1005, 0.2, 1.0, 0.1, 0.15, 3.0, coulomb_param_N=300.0) == i0
     assert c1.feedforward_term_A == 0.0
+
+
+def test_rest_deadzone_pushes_a_stuck_rod_only_at_rest_and_beyond_one_count():
+    """Desired-velocity mode: at rest, i_th on sgn(e) ramped in beyond dz; nothing within +-dz (the
+    certificate's small-signal loop) and nothing while the reference moves."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=2e-3), deadband_on_error=False, rest_deadzone_m=25e-6)
+    c = TrackingController(g)
+    c.compute(x_d=0.1 + 20e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0  # within one count
+    c.compute(x_d=0.1 + 37.5e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == pytest.approx(1e-3)  # half-way up the ramp
+    c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == pytest.approx(-2e-3)  # full i_th, the error's sign
+    # moving reference (v_d = 0.1 m/s > D_v): no breakaway term at all, whatever the error
+    c.compute(x_d=0.1 + 80e-6, v_d=0.1, a_d=0.0, x=0.1, v_hat=0.1, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0
+    # off (dz = 0): no term at rest
+    c0 = TrackingController(replace(g, rest_deadzone_m=0.0))
+    c0.compute(x_d=0.1 + 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c0.deadband_term_A == 0.0

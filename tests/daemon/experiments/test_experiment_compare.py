@@ -8,15 +8,8 @@ import pytest
 from daemon.cli import main
 from daemon.config import load_config
 from daemon.control.controllers import ControllerKind
-from daemon.experiments.compare import (
-    PAPER_IDEAL_RMS_M,
-    compare,
-    demanding_plan,
-    ideal_response_rms_m,
-    law_gains,
-    run_one,
-    summary,
-)
+from daemon.experiments.compare import compare, law_gains, run_one, summary
+from daemon.experiments.compare_moves import PAPER_IDEAL_RMS_M, demanding_plan, ideal_response_rms_m
 from daemon.experiments.gain_search import _evaluate
 
 
