@@ -84,7 +84,7 @@ def test_operating_point_is_a_steady_motion(plant_params, quiet_params, x, v):
 @pytest.mark.parametrize("x,v", [(0.01, 0.02), (0.15, 0.02), (0.15, 0.1), (0.15, 0.25), (0.29, -0.1), (0.15, -0.1)])
 def test_linear_plant_reproduces_the_nonlinear_small_signal_response(plant_params, quiet_params, x, v):
     """One sample of +0.2 mA on top of the steady current: the filtered head pressure and the
-    position deviations over 40 ms (the 98-148 Hz oil-spring ringing) against the ZOH model."""
+    position deviations over 40 ms (the oil spring and the 30 Hz valve spool) against the ZOH model."""
     lp = linearise(plant_params, x, v)
     ad, bd = zoh(lp.a, lp.b, DT)
     n, kick = 40, 2e-4
@@ -110,9 +110,11 @@ def test_linear_plant_reproduces_the_nonlinear_small_signal_response(plant_param
         err = np.max(np.abs(sim[:, j] - lin[:, j])) / np.max(np.abs(lin[:, j]))
         print(f"x {x} v {v}: {('position', 'filtered head pressure')[j]} error {100 * err:.2f} %")
         assert err < 0.03, (j, err)
-    # the ringing is real and the model has it: the filtered pressure changes sign several times
+    # the oscillatory mode is real and the model has it: the filtered pressure swings through its
+    # mean and back (on the plant recalibrated in issue 14 the oil spring is damped, zeta_h ~0.35, so
+    # twice in 40 ms, where the old, almost undamped 98 Hz mode rang six times and more)
     dp = lin[:, 1] - np.mean(lin[:, 1])
-    assert np.count_nonzero(np.diff(np.sign(dp)) != 0) >= 6
+    assert np.count_nonzero(np.diff(np.sign(dp)) != 0) >= 2
 
 
 def _closed_loop_run(quiet_params, cfg, gains, x0, v0, delay, n, kick_A):
@@ -152,9 +154,9 @@ def _dominant(lm):
 
 
 @pytest.mark.parametrize("k1_mA,k2_mA,v0,delay", [
-    (1e4, 2.5, 0.1, 0),    # the shipped PD in lockstep at speed: decays, slowly (|z| ~ 0.986)
-    (1e4, 2.5, 0.02, 1),   # one sample of delay, near the Stribeck region
-    (2e4, 2.5, 0.02, 1),   # the tune-pd optimum: grows (|z| ~ 1.05)
+    # on the plant recalibrated in issue 14 (the dominant mode ~17-29 Hz: 30 Hz spool and oil spring)
+    (1.5e4, 2.5, 0.1, 0),  # lockstep at speed: decays, slowly
+    (2.5e4, 2.5, 0.1, 1),  # one sample of delay at speed: grows (|z| ~ 1.011, 24 Hz)
 ])
 def test_closed_loop_model_predicts_the_simulated_rate_and_frequency(cfg, plant_params, quiet_params,
                                                                      k1_mA, k2_mA, v0, delay):
@@ -203,28 +205,31 @@ def test_margins_of_a_known_loop():
 
 
 def test_certificate_rejects_the_tune_pd_optimum_and_the_searched_afc(cfg):
+    """A PD at K1 4e4 mA/m and an AFC at twice eq. 28's K3 are linearly unstable on this plant."""
     axis = cfg.axes["x"]
-    pd_opt = replace(control_gains(axis, ControllerKind.PD, DT), k1_A_per_m=20.0)
-    # the tune-afc gains the config shipped before the certificate existed
-    afc = replace(control_gains(axis, ControllerKind.AFC, DT), k1_A_per_m=20.0, k2_A_per_m_per_s=0.020,
-                  k3_A_per_m_per_s2=0.1189e-3)
-    for g in (pd_opt, afc):
+    pd_stiff = replace(control_gains(axis, ControllerKind.PD, DT), k1_A_per_m=40.0, k2_A_per_m_per_s=0.0025)
+    afc = replace(control_gains(axis, ControllerKind.AFC, DT), k1_A_per_m=20.0, k2_A_per_m_per_s=0.1,
+                  k3_A_per_m_per_s2=2.0e-3)
+    for g in (pd_stiff, afc):
         cert = certify(cfg, "x", g, with_margins=False)
         assert not cert.linear_ok and cert.worst.radius > 1.02
-        assert not cert.ripple.settled and cert.ripple.position_pp_m > 1e-3  # lap and play removed: mm
         assert not cert.ok
 
 
 def test_lap_and_play_hide_the_limit_cycle(cfg):
-    """The same unstable gains settle with the valve's deadband in place: why the certificate
-    removes it."""
-    pd_opt = replace(control_gains(cfg.axes["x"], ControllerKind.PD, DT), k1_A_per_m=20.0)
-    with_deadband = hold_ripple(cfg, "x", pd_opt, remove_deadband=False)
-    without = hold_ripple(cfg, "x", pd_opt)
-    print(f"K1 = 2e4 hold: {with_deadband.position_pp_m * 1e3:.3f} mm p-p with lap and play, "
-          f"{without.position_pp_m * 1e3:.3f} mm without")
-    assert without.position_pp_m > 1e-3 and not without.settled
-    assert with_deadband.position_pp_m < without.position_pp_m / 10
+    """Why the certificate does not rest on a run: on this plant (no lap, 0.5 % play) the linearly
+    unstable K1 = 4e4 (|z| 1.05) settles in the small lap-free step and hold, static friction holding
+    the rod, and with the old plant's 4 % lap and 2 % play it limit-cycles at millimetres. Neither
+    run tells the loop's stability; the poles do."""
+    g = replace(control_gains(cfg.axes["x"], ControllerKind.PD, DT), k1_A_per_m=40.0, k2_A_per_m_per_s=0.0025)
+    lapless = hold_ripple(cfg, "x", g)
+    lapped = hold_ripple(cfg, "x", g, plant_set=("valve.lap_fraction=0.04", "valve.hysteresis_fraction=0.02"),
+                         remove_deadband=False)
+    print(f"K1 = 4e4 hold: {lapless.position_pp_m * 1e3:.3f} mm p-p lap-free, "
+          f"{lapped.position_pp_m * 1e3:.3f} mm with a 4 % lap")
+    assert lapless.settled
+    assert lapped.position_pp_m > 1e-3 and not lapped.settled
+    assert not certify(cfg, "x", g, with_margins=False).linear_ok
 
 
 def test_gain_search_rejects_an_uncertified_candidate_unsimulated(cfg):
