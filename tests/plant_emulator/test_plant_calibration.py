@@ -48,9 +48,13 @@ def cfg():
 
 
 def table_ii_pd(cfg):
-    """Table II's PD: K1 = 1e4 mA/m, K2 = 110 mA/(m/s) (the config's i_th and limits)."""
+    """Table II's PD: K1 = 1e4 mA/m, K2 = 110 mA/(m/s), plain eq. 35 (the config's limits; none of the
+    feed-forward or i_th the shipped config adds since issue 14 item 3: the paper's observables are
+    of its PD without them, and the feed-forward removes the very lag that is measured)."""
     return replace(control_gains(cfg.axes["x"], ControllerKind.PD, cfg.sample_period_s),
-                   k1_A_per_m=10.0, k2_A_per_m_per_s=0.110)
+                   k1_A_per_m=10.0, k2_A_per_m_per_s=0.110, velocity_ff_A_per_m_per_s=0.0,
+                   accel_ff_A_per_m_per_s2=0.0, friction_ff_A_per_N=0.0, threshold_current_A=0.0,
+                   deadband_on_error=True, rest_deadzone_m=0.0)
 
 
 def quasistatic_run(params, duration_s: float):

@@ -28,7 +28,10 @@ def test_can_hil_tracks_the_compare_move_like_the_udp_emulator():
     rec = can_run.recording
     assert abs(rec["x"][-1] - (e.start_m + e.distance_m)) < 0.5e-3  # it got there
     assert abs(c.rms_position_m - u.rms_position_m) <= 0.10 * u.rms_position_m
-    assert abs(c.rms_position_unshifted_m - u.rms_position_unshifted_m) <= 0.02 * u.rms_position_unshifted_m
+    # 2 %, or a tenth of a 25 um count: with the feed-forward (issue 14) the unshifted error is a few
+    # counts, and the CAN current quantum alone moves it by ~1.5 um
+    assert abs(c.rms_position_unshifted_m - u.rms_position_unshifted_m) <= max(0.02 * u.rms_position_unshifted_m,
+                                                                               2.5e-6)
     assert abs(c.lag_s - u.lag_s) <= cfg.sample_period_s + 1e-9
     assert abs(c.peak_current_A - u.peak_current_A) <= 0.02 * u.peak_current_A
     # the ground truth came through (TRUTH frames paired with the CAN samples of the same instant)
