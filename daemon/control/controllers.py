@@ -37,6 +37,9 @@ Deadband correction, two ways (``deadband_on_error``), and a third at rest (``re
 - at rest, stuck short (``rest_deadzone_m`` > 0, desired-velocity mode only): with v_d = 0 and
   |e| > dz, i_c = i_th*sgn(e)*min(1, (|e| - dz)/dz). Zero within +-dz (one sensor count), so the
   small-signal loop is untouched; it breaks the rod away when K1 e alone is below the Coulomb current.
+  The push never takes the total current past ``rest_current_cap_A`` (0.9 of the supervision's
+  motion threshold, ``safety.motion_current_mA``): a rod held by static friction with a current the
+  supervision must read as flow would trip its frozen-sensor check (``position_motion_mismatch``).
 
 Gains are SI inside: A/m, A/(m/s), A/(m/s^2); the config speaks mA.
 """
@@ -64,6 +67,7 @@ class ControlGains:
     deadband_on_error: bool = True  # True: eq. 34 on sgn(e); False: i_th on the desired direction (see above)
     static_velocity_m_per_s: float = 0.02  # D_v of that blend (the observer's eq. 15 threshold)
     rest_deadzone_m: float = 0.0  # > 0: at rest, i_th on sgn(e) beyond this error (see above); 0: off
+    rest_current_cap_A: float = float("inf")  # the at-rest push never takes |i| past this (see above)
 
 
 @dataclass(slots=True)
@@ -121,7 +125,12 @@ class TrackingController:
                 if r > 0.0:
                     if r > 1.0:
                         r = 1.0
-                    self.deadband_term_A = g.threshold_current_A * (r if e > 0.0 else -r)
+                    push = g.threshold_current_A * r
+                    rest = self.position_term_A + self.velocity_term_A + self.accel_term_A
+                    room = g.rest_current_cap_A - (rest if e > 0.0 else -rest)
+                    if push > room:
+                        push = room if room > 0.0 else 0.0
+                    self.deadband_term_A = push if e > 0.0 else -push
         self.feedforward_term_A = ff
         i = self.position_term_A + self.velocity_term_A + self.accel_term_A + self.deadband_term_A + ff
         self.unlimited_current_A = i

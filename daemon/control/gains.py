@@ -82,7 +82,9 @@ def control_gains(axis: AxisConfig, kind: ControllerKind, sample_period_s: float
               "friction_ff_velocity_m_per_s": c.friction_ff_velocity_m_per_s,
               "deadband_on_error": c.deadband_correction == "error",
               "static_velocity_m_per_s": axis.design.threshold_velocity_m_per_s,
-              "rest_deadzone_m": c.rest_deadzone_m}
+              "rest_deadzone_m": c.rest_deadzone_m,
+              # 0.9 of the supervision's motion threshold (daemon/runtime/safety.py, check_motion)
+              "rest_current_cap_A": 0.9 * axis.safety.motion_current_mA * MA}
     if kind is ControllerKind.PD:
         return ControlGains(kind, axis.pd.k1_mA_per_m * MA, axis.pd.k2_mA_per_m_per_s * MA, 0.0, **common)
     a = axis.afc

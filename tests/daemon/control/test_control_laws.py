@@ -135,3 +135,21 @@ def test_rest_deadzone_pushes_a_stuck_rod_only_at_rest_and_beyond_one_count():
     c0 = TrackingController(replace(g, rest_deadzone_m=0.0))
     c0.compute(x_d=0.1 + 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
     assert c0.deadband_term_A == 0.0
+
+
+def test_rest_push_never_takes_the_current_past_the_supervisions_motion_threshold():
+    """A rod held by static friction at a current the frozen-sensor check reads as flow would trip it
+    (position_motion_mismatch, seen in a real-time fish run): the at-rest push stops at the cap."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=2e-3), deadband_on_error=False, rest_deadzone_m=25e-6,
+                rest_current_cap_A=2.25e-3)
+    c = TrackingController(g)
+    # e = 80 um: K1 e = 0.8 mA, the push 2 mA would make 2.8 mA; capped at 2.25 mA in all
+    i = c.compute(x_d=0.1 + 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert i == pytest.approx(2.25e-3) and c.deadband_term_A == pytest.approx(1.45e-3)
+    i = c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert i == pytest.approx(-2.25e-3)
+    # K1 e alone beyond the cap: no push at all, and K1 e is not cut (the cap is the push's only)
+    i = c.compute(x_d=0.1 + 300e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0 and i == pytest.approx(3e-3)
