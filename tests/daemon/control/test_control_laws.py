@@ -83,3 +83,73 @@ def test_eq33_finds_the_lag_of_a_delayed_response():
                          (0.1, 0.9), 0.05)
     assert m.rms_position_unshifted_m > 10 * m.rms_position_m
     assert m.peak_current_A == pytest.approx(0.01)
+
+
+def test_feedforward_terms_worked_values():
+    """i_ff = v_d/K_v + accel_ff*a_d + a_hat*sgn_s(v_d)/(A K_p), added to either law."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=0.0), velocity_ff_A_per_m_per_s=0.07, accel_ff_A_per_m_per_s2=2e-4,
+                friction_ff_A_per_N=1e-5, friction_ff_velocity_m_per_s=1e-3)
+    c = TrackingController(g)
+    # e = 0, v_hat = v_d: feedback silent, only the feed-forward: 0.07*0.2 + 2e-4*3 + 1e-5*150 = 16.1 mA
+    i = c.compute(x_d=0.1, v_d=0.2, a_d=3.0, x=0.1, v_hat=0.2, acc_hat=0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == pytest.approx(0.014 + 0.0006 + 0.0015)
+    assert i == pytest.approx(c.feedforward_term_A)
+    # the friction term follows the *desired* direction, ramped over +-1 mm/s, never the measured one
+    c.compute(x_d=0.1, v_d=-0.5e-3, a_d=0.0, x=0.1, v_hat=+0.3, acc_hat=0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == pytest.approx(0.07 * -0.5e-3 + 1e-5 * 150.0 * -0.5)
+    # at rest (v_d = 0) no friction current whatever the estimate: no relay at a hold
+    c.compute(0.1, 0.0, 0.0, 0.1, 0.05, 0.0, coulomb_param_N=150.0)
+    assert c.feedforward_term_A == 0.0
+    # a negative a_hat (an observer transient) is not friction: ignored
+    c.compute(0.1, 0.2, 0.0, 0.1, 0.2, 0.0, coulomb_param_N=-40.0)
+    assert c.feedforward_term_A == pytest.approx(0.014)
+
+
+def test_zero_feedforward_is_exactly_eqs_35_36():
+    c0 = TrackingController(gains())
+    i0 = c0.compute(0.1005, 0.2, 1.0, 0.1, 0.15, 3.0)
+    c1 = TrackingController(gains())
+    assert c1.compute(0.1005, 0.2, 1.0, 0.1, 0.15, 3.0, coulomb_param_N=300.0) == i0
+    assert c1.feedforward_term_A == 0.0
+
+
+def test_rest_deadzone_pushes_a_stuck_rod_only_at_rest_and_beyond_one_count():
+    """Desired-velocity mode: at rest, i_th on sgn(e) ramped in beyond dz; nothing within +-dz (the
+    certificate's small-signal loop) and nothing while the reference moves."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=2e-3), deadband_on_error=False, rest_deadzone_m=25e-6)
+    c = TrackingController(g)
+    c.compute(x_d=0.1 + 20e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0  # within one count
+    c.compute(x_d=0.1 + 37.5e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == pytest.approx(1e-3)  # half-way up the ramp
+    c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == pytest.approx(-2e-3)  # full i_th, the error's sign
+    # moving reference (v_d = 0.1 m/s > D_v): no breakaway term at all, whatever the error
+    c.compute(x_d=0.1 + 80e-6, v_d=0.1, a_d=0.0, x=0.1, v_hat=0.1, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0
+    # off (dz = 0): no term at rest
+    c0 = TrackingController(replace(g, rest_deadzone_m=0.0))
+    c0.compute(x_d=0.1 + 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c0.deadband_term_A == 0.0
+
+
+def test_rest_push_never_takes_the_current_past_the_supervisions_motion_threshold():
+    """A rod held by static friction at a current the frozen-sensor check reads as flow would trip it
+    (position_motion_mismatch, seen in a real-time fish run): the at-rest push stops at the cap."""
+    from dataclasses import replace
+
+    g = replace(gains(ControllerKind.PD, ith=2e-3), deadband_on_error=False, rest_deadzone_m=25e-6,
+                rest_current_cap_A=2.25e-3)
+    c = TrackingController(g)
+    # e = 80 um: K1 e = 0.8 mA, the push 2 mA would make 2.8 mA; capped at 2.25 mA in all
+    i = c.compute(x_d=0.1 + 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert i == pytest.approx(2.25e-3) and c.deadband_term_A == pytest.approx(1.45e-3)
+    i = c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert i == pytest.approx(-2.25e-3)
+    # K1 e alone beyond the cap: no push at all, and K1 e is not cut (the cap is the push's only)
+    i = c.compute(x_d=0.1 + 300e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0 and i == pytest.approx(3e-3)
