@@ -229,9 +229,9 @@ class Safety(_Strict):
     # Motion plausibility (fault position_motion_mismatch; the derivation of every default from the
     # plant's valve and cylinder is in daemon/runtime/safety.py, "Motion plausibility").
     motion_current_mA: float = Field(
-        2.5, gt=0, le=100.0,
+        5.5, gt=0, le=100.0,
         description="valve current beyond which a rod that is not stalled must move: the quasi-static "
-                    "threshold (2.03/2.23 mA on the emulated plant) with margin")
+                    "threshold of the worst machine the gains are certified for (4.5 mA: hot oil) with margin")
     motion_flow_gain_m_per_s_per_A: float = Field(
         4.0, ge=0.1, le=1000.0, description="least rod speed per ampere beyond motion_current_mA while the draining "
                                           "chamber holds at least stall_drain_pressure_Pa (orifice flow, eqs. 2-3)")

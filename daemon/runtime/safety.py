@@ -37,20 +37,24 @@ any other way, but the valve's flow and the chamber pressures say what the rod m
 
 The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and the axis config:
 
-* ``i_m = motion_current_mA = 2.5 mA``: below it a rod held by static friction may not move at all,
+* ``i_m = motion_current_mA = 5.5 mA``: below it a rod held by static friction may not move at all,
   the valve's flow passing through the cross-port bleed and the null leakage instead (config/
-  plant.toml, docs/plant.md): the quasi-static test moves the rod only from 2.03 mA extending and
-  2.23 mA retracting (eq. 2-3 with the null pressure gain predicts 1.95 and 2.13 mA). The margin,
-  0.27 mA, is about 2 mm/s of real flow beyond what the check counts. The valve has no lap, and its
-  torque-motor play is 0.18 mA.
+  plant.toml, docs/plant.md). That threshold is F_s / (A K_p) with the null pressure gain
+  K_p = K_q / K_c (``plant_emulator/deadband.py``): 1.95 / 2.13 mA (extending / retracting) on the
+  nominal plant, where the quasi-static test measures 2.03 / 2.23 mA; but the laminar leakage
+  follows the oil's viscosity and the breakaway force the seals, so on the machines the gains are
+  certified for (``plant_emulator/variants.py``) it reaches 4.08 mA with new seals (friction x2)
+  and 4.46 mA with oil at 60 C (leakage x2.2). 5.5 mA is that worst case, 5 % more for the
+  simulated-over-predicted, and 0.8 mA (about 6 mm/s of real flow) of margin. (It was 2.5 mA for
+  the old lapped, nearly leak-free valve: there, and there only, a stuck rod near breakaway with
+  the hot oil's threshold read as a frozen sensor.) The valve has no lap; its play is 0.18 mA.
 * ``Kv_min = motion_flow_gain_m_per_s_per_A = 4.0 (m/s)/A``: eqs. 2-3 give the draining land's flow
   ``Q = K e sqrt(p_drain)`` with ``K = Q_rated / sqrt(dp_rated / 2) = 3.2e-4 / sqrt(3.5e6)
   = 1.71e-7 m^3/s/sqrt(Pa)`` and the opening ``e = |i| / i_rated``, 28.0 /A. At ``p_drain = p_d =
   1 MPa`` (laminar regularisation: 1 % less) the rod speed ``Q / A`` is 4.16 (m/s)/A with the head
   side draining (A_h = 1.140e-3 m^2, the worse of the two) and 5.0 with the rod side; rounded down
   to 4.0. A free rod drains at 3-3.7 MPa: its speed is 8-9 (m/s)/A, about 2.1 times what the check
-  counts; the bleed's share at the friction's load pressure (~0.35 MPa: 13 mm/s) is inside the
-  threshold above. (Re-derived 2026-12-16 for the recalibrated valve; 6.5 with the old rated flow
+  counts; the bleed's share at the friction's load pressure is inside the threshold above. (Re-derived 2026-12-16 for the recalibrated valve; 6.5 with the old rated flow
   of 5e-4 counted more travel than this valve gives at 1 MPa.)
 * ``p_d = 1 MPa``: a free rod's draining chamber sits at 3.1 MPa (extending) or 3.7 MPa
   (retracting) with no load, and stays above 1 MPa up to an opposing load of ~5 kN (extending
@@ -71,9 +75,10 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
   other over 4 MPa) for at most 12 ms (AFC, 60 kg payload, real time); by the time (b) matters the
   rod is at its stop and travels no further, so the longer filter costs no travel.
 
-Measured worst ratios over normal moves (``python -m bench supervision``, two runs): frozen check
-0.40 of its threshold (AFC, 60 kg payload; lockstep and real time), PD 0.32; end-stop pattern
-12 ms of 50 ms.
+Measured worst ratios over normal moves (``python -m bench supervision``, 2026-12-16, the
+recalibrated plant and the designed gains): frozen check 0.22 of its threshold (AFC, 60 kg payload,
+real time), PD 0.13; end-stop pattern 0 ms of 50 ms. (With the old 2.5 mA and 6.5 (m/s)/A on this
+plant: 0.63, and a stuck rod near breakaway tripped it in a real-time run.)
 
 Detection bound (stated in faults.py, ``MOTION_MISMATCH_*``): with |i| beyond i_m by dI, the fault
 comes after ``max(frozen_time_s, frozen_travel / (Kv_min dI))`` of sample time, the 10 ms floor

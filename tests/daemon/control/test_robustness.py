@@ -8,8 +8,9 @@ from __future__ import annotations
 import pytest
 
 from daemon.config import load_config
-from daemon.control.certificate import certify, plant_params_for
+from daemon.control.certificate import plant_params_for
 from daemon.control.gains import control_gains
+from daemon.experiments.limit_cycle import certify
 from plant_emulator.variants import robustness_variants
 
 CFG = load_config()
