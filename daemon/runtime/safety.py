@@ -54,8 +54,9 @@ The thresholds, from the plant (plant_emulator/params.py, config/plant.toml) and
   1 MPa`` (laminar regularisation: 1 % less) the rod speed ``Q / A`` is 4.16 (m/s)/A with the head
   side draining (A_h = 1.140e-3 m^2, the worse of the two) and 5.0 with the rod side; rounded down
   to 4.0. A free rod drains at 3-3.7 MPa: its speed is 8-9 (m/s)/A, about 2.1 times what the check
-  counts; the bleed's share at the friction's load pressure is inside the threshold above. (Re-derived 2026-12-16 for the recalibrated valve; 6.5 with the old rated flow
-  of 5e-4 counted more travel than this valve gives at 1 MPa.)
+  counts; the bleed's share at the friction's load pressure is inside the threshold above.
+  (Re-derived 2026-12-16 for the recalibrated valve; 6.5 with the old rated flow of 5e-4 counted
+  more travel than this valve gives at 1 MPa.)
 * ``p_d = 1 MPa``: a free rod's draining chamber sits at 3.1 MPa (extending) or 3.7 MPa
   (retracting) with no load, and stays above 1 MPa up to an opposing load of ~5 kN (extending
   ``p_r = (Ps - F / A_h) / 2.29``, retracting ``p_h = 0.53 (Ps - F / A_r)``); friction and the
