@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from daemon.runtime.shm import KIND_TELEMETRY, ShmLayoutError, _Segment
-from daemon.runtime.telemetry import columns
+from daemon.runtime.telemetry import columns, read_rows
 
 if TYPE_CHECKING:
     from daemon.timing.anchor import TimeAnchor
@@ -130,28 +130,7 @@ class SharedTelemetryRing:
     # -- readers ------------------------------------------------------------------------------------
     def read(self, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
         """As ``TelemetryRing.read``: rows since ``cursor`` (a copy), the new cursor, rows lost."""
-        end = self.written
-        lost = 0
-        oldest = end - self.capacity + 1  # one row of slack: the tick may be writing row `end`
-        if cursor < oldest:
-            lost = oldest - cursor
-            cursor = oldest
-        if max_rows is not None:
-            end = min(end, cursor + max_rows)
-        n = end - cursor
-        if n <= 0:
-            return np.empty((0, self.row_len)), cursor, lost
-        data = np.frombuffer(self._buf, dtype=np.float64)  # type: ignore[arg-type]  # a float64 view is a buffer
-        flat = data.reshape(self.capacity, self.row_len)
-        i0, i1 = cursor % self.capacity, end % self.capacity
-        rows = flat[i0:i1].copy() if i0 < i1 else np.concatenate((flat[i0:], flat[:i1]))
-        # The writer may have lapped us while we copied: drop the rows it may have overwritten.
-        overrun = self.written - self.capacity + 1 - cursor
-        if overrun > 0:
-            overrun = min(overrun, n)
-            rows = rows[overrun:]
-            lost += overrun
-        return rows, end, lost
+        return read_rows(self, cursor, max_rows)
 
     def close(self) -> None:
         try:

@@ -28,7 +28,7 @@ from daemon.telemetry_pins import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, 
 if TYPE_CHECKING:
     from daemon.timing.anchor import TimeAnchor
 
-__all__ = ["AXIS_FIELDS", "AXIS_PIN", "HEAD_FIELDS", "HEAD_PIN", "TelemetryRing", "axis_column", "columns",
+__all__ = ["AXIS_FIELDS", "AXIS_PIN", "HEAD_FIELDS", "HEAD_PIN", "TelemetryRing", "axis_column", "columns", "read_rows",
            "row_width"]
 
 
@@ -75,31 +75,33 @@ class TelemetryRing:
 
     def read(self, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
         """Rows since ``cursor`` -> (rows [n, row_len] copy, new cursor, rows lost before cursor).
+        Off the tick: it allocates. (``read_rows``: the same for the shared-memory ring.)"""
+        return read_rows(self, cursor, max_rows)
 
-        Rows already overwritten are skipped and counted in ``lost``: the reader fell more than
-        ``capacity`` rows behind. Off the tick: it allocates.
-        """
-        end = self.written
-        lost = 0
-        oldest = end - self.capacity + 1  # keep one row of slack: the tick may be writing row `end`
-        if cursor < oldest:
-            lost = oldest - cursor
-            cursor = oldest
-        if max_rows is not None:
-            end = min(end, cursor + max_rows)
-        n = end - cursor
-        if n <= 0:
-            return np.empty((0, self.row_len)), cursor, lost
-        flat = np.frombuffer(self._buf, dtype=np.float64).reshape(self.capacity, self.row_len)
-        i0, i1 = cursor % self.capacity, end % self.capacity
-        if i0 < i1 or n == 0:
-            rows = flat[i0:i1].copy()
-        else:
-            rows = np.concatenate((flat[i0:], flat[:i1]))
-        # The writer may have lapped the reader while copying: drop rows it overwrote meanwhile.
-        overrun = self.written - self.capacity + 1 - cursor
-        if overrun > 0:
-            rows = rows[overrun:]
-            lost += overrun
-            cursor += overrun
-        return rows, end, lost
+
+def read_rows(ring, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
+    """Rows of ``ring`` (``TelemetryRing`` or ``SharedTelemetryRing``: ``written``, ``capacity``,
+    ``row_len`` and the float64 buffer ``_buf`` the tick writes) since ``cursor`` -> (a copy, the new
+    cursor, rows lost). Rows already overwritten are skipped and counted in ``lost``: the reader fell
+    more than ``capacity`` rows behind. ``written`` is read again after the copy, so rows the writer
+    lapped meanwhile are dropped and counted, never returned torn."""
+    end = ring.written
+    lost = 0
+    oldest = end - ring.capacity + 1  # one row of slack: the tick may be writing row `end`
+    if cursor < oldest:
+        lost = oldest - cursor
+        cursor = oldest
+    if max_rows is not None:
+        end = min(end, cursor + max_rows)
+    n = end - cursor
+    if n <= 0:
+        return np.empty((0, ring.row_len)), cursor, lost
+    flat = np.frombuffer(ring._buf, dtype=np.float64).reshape(ring.capacity, ring.row_len)
+    i0, i1 = cursor % ring.capacity, end % ring.capacity
+    rows = flat[i0:i1].copy() if i0 < i1 else np.concatenate((flat[i0:], flat[:i1]))
+    overrun = ring.written - ring.capacity + 1 - cursor
+    if overrun > 0:
+        overrun = min(overrun, n)  # never count more lost than were taken
+        rows = rows[overrun:]
+        lost += overrun
+    return rows, end, lost

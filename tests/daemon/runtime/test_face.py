@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import threading
 import time
 
 import pytest
@@ -23,39 +22,9 @@ from daemon.demo.run import free_tcp_port
 from daemon.net.client import DaemonClient
 from daemon.runtime.process import daemon_process
 from plant_emulator.process import emulator_process
+from tests.support.hil import NotifySocket
 
 pytestmark = pytest.mark.timeout(180)
-
-
-class NotifySocket:
-    """systemd's notify socket, as the daemon sees it: collects the datagrams (CLOCK_MONOTONIC, text)."""
-
-    def __init__(self, path) -> None:
-        self.path = str(path)
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(self.path)
-        self.sock.settimeout(0.1)
-        self.messages: list[tuple[float, str]] = []
-        self._stop = False
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(4096)
-            except (TimeoutError, OSError):
-                continue
-            self.messages.append((time.monotonic(), data.decode()))
-
-    def times(self, key: str, contains: str = "") -> list[float]:
-        return [t for t, m in list(self.messages)
-                if any(line.startswith(key + "=") and contains in line for line in m.split("\n"))]
-
-    def close(self) -> None:
-        self._stop = True
-        self._t.join(1)
-        self.sock.close()
 
 
 def _eventually(pred, timeout_s: float = 2.0):

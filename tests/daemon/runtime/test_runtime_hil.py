@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import signal
-import socket
-import threading
 import time
 
 import pytest
@@ -36,41 +34,11 @@ import pytest
 from daemon.runtime.process import daemon_process
 from plant_emulator.control_channel import request as emu_request
 from plant_emulator.process import emulator_process
-from tests.support.hil import TOLERANT_STALE
+from tests.support.hil import TOLERANT_STALE, NotifySocket
 
 pytestmark = pytest.mark.timeout(180)
 
 AXES = ["x", "y"]
-
-
-class NotifySocket:
-    """A stand-in for systemd's notify socket: collects the datagrams the daemon sends."""
-
-    def __init__(self, path) -> None:
-        self.path = str(path)
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(self.path)
-        self.sock.settimeout(0.1)
-        self.messages: list[tuple[float, str]] = []
-        self._stop = False
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(4096)
-            except (TimeoutError, OSError):
-                continue
-            self.messages.append((time.monotonic(), data.decode()))
-
-    def with_key(self, key: str) -> list[str]:
-        return [m for _, m in self.messages if any(line.startswith(key + "=") for line in m.split("\n"))]
-
-    def close(self) -> None:
-        self._stop = True
-        self._t.join(1)
-        self.sock.close()
 
 
 def _overrides(port: int, **extra: str) -> list[str]:

@@ -10,12 +10,9 @@ import math
 
 import pytest
 
-import hal
+from bench._loop import enabled_plant_loop
 from daemon.config import load_config
-from daemon.runtime.loop import ControlLoop
-from daemon.runtime.mailbox import Command, CommandKind
 from daemon.runtime.telemetry import AXIS_FIELDS, AXIS_PIN, HEAD_FIELDS, HEAD_PIN, axis_column, columns
-from daemon.timing.clock import LockstepClock
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -52,15 +49,7 @@ def test_the_pin_table_names_every_column_once():
 
 def test_the_tick_writes_every_field_by_name_on_a_moving_axis():
     cfg = load_config(None)
-    name = next(n for n in hal.available() if hal.backend_class(n).takes_plant_options)
-    b = hal.open_backend(name, list(cfg.axes), {"seed": 1}, cfg.sample_period_s)
-    try:
-        clock = LockstepClock(cfg.sample_period_s)
-        loop = ControlLoop(cfg, b, clock)
-        for _ in range(2):  # INIT -> DISABLED, then enabled
-            loop.tick(clock.wait_next())
-            loop.post(Command(CommandKind.ENABLE))
-        loop.tick(clock.wait_next())
+    with enabled_plant_loop(cfg) as (loop, clock):
         for slot, x in zip(loop.slots, (0.2, 0.1), strict=True):
             slot.ctrl.follow(slot.ctrl.plan(x, loop.t_s + cfg.sample_period_s))
         for _ in range(150):  # well into the move: every field away from its initial value
@@ -82,8 +71,6 @@ def test_the_tick_writes_every_field_by_name_on_a_moving_axis():
             # the fields differ from each other on a moving axis, so a swapped offset shows
             assert row[axis_column(i, "velocity_m_per_s")] != 0.0
             assert row[axis_column(i, "p_head_Pa")] != row[axis_column(i, "p_rod_Pa")]
-    finally:
-        b.close()
 
 
 def test_the_config_sizes_the_ring_from_the_table_the_tick_writes():
