@@ -8,7 +8,7 @@ reference position of the tick before (counts of 25 um), the status and pressure
 plant's first reading. So every tick runs the backend's receive path
 (one fresh frame), the control step of both axes, supervision, the write and the telemetry row,
 with no sleeping, no second thread and no plant arithmetic in the way: what a tracemalloc count
-or a per-tick profile of the tick wants. Used by ``tests/daemon/runtime/test_tick_allocation.py``
+or a per-tick profile of the tick wants. Used by ``tests/daemon/runtime/test_tick_cost.py``
 and ``bench/tick_cost.py``. Not a benchmark itself (the leading underscore).
 """
 
