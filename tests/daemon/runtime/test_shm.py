@@ -93,7 +93,9 @@ def test_a_faster_producer_process_never_tears_an_item_and_every_loss_is_counted
         writer = mp.get_context("spawn").Process(target=shm_writer.write_items, args=(ring.name, n))
         writer.start()
         try:
-            while ring.written == 0 and writer.is_alive():
+            # The writer laps the 16-slot ring before the first read, so the lapping path is taken
+            # however quick the reader is on this machine.
+            while ring.written < 3 * 16 and writer.is_alive():
                 time.sleep(0.0005)
             got, lost = _consume_items(ring.name, n, slow_s)
         finally:
@@ -117,6 +119,10 @@ def test_a_faster_tick_process_never_tears_a_telemetry_row_and_every_lost_row_is
         reader = SharedTelemetryRing(ring.name, axes)
         cursor = received = lost_total = 0
         deadline = time.monotonic() + 30
+        # Let the writer lap the 64-row ring before the first read, so the lapping path is taken
+        # whatever the machine's speed (a quick reader kept up with it on the CI machine).
+        while reader.written < 3 * 64 and writer.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.0005)
         try:
             while cursor < n and time.monotonic() < deadline:
                 rows, cursor, lost = reader.read(cursor, max_rows=16)
