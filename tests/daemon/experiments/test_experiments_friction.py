@@ -69,8 +69,11 @@ def qs(cfg):
 def offline(cfg):
     # Coulomb and viscous are fitted above 0.12 m/s, on a wider sinusoid (peak 0.245 m/s): with the plant's
     # Stribeck velocity of 0.05 m/s the static-friction excess and its slope have not died out at the
-    # config's 0.05 m/s (77 N, -2.4 kN s/m); at 0.12 m/s they have (0.7 N, -30 N s/m)
-    r = OF.run(cfg, _with(cfg, "observer", cycles=3, amplitude_m=0.078, coulomb_min_speed_m_per_s=0.12),
+    # config's 0.05 m/s (77 N, -2.4 kN s/m); at 0.12 m/s they have (0.7 N, -30 N s/m). That sinusoid
+    # is above the service's 0.20 m/s planning limit (which keeps current to spare for feedback on
+    # every plant variant), within the plant's 0.27 m/s top speed: this run raises the limit to 0.25.
+    fast = load_config(overrides=["axis_defaults.limits.velocity_m_per_s=0.25"])
+    r = OF.run(fast, _with(fast, "observer", cycles=3, amplitude_m=0.078, coulomb_min_speed_m_per_s=0.12),
                "embedded", quiet=True)
     return r, OF.analyse(r)
 

@@ -61,8 +61,16 @@ def test_quasistatic_through_the_emulator_recovers_breakaway_and_threshold(cfg, 
 def test_observer_offline_through_the_emulator_recovers_coulomb_with_rms_error(cfg, started_emulators,
                                                                                tmp_path, capsys):
     # fitted above 0.12 m/s on a 78 mm sinusoid: below, the plant's Stribeck tail (0.05 m/s) still adds
-    # to the Coulomb level (test_experiments_friction.py, the ``offline`` fixture)
-    rc = main(["experiment", "observer-offline", "--hal", "emulator", "--set", "cycles=2", "--set", "amplitude_m=0.078",
+    # to the Coulomb level (test_experiments_friction.py, the ``offline`` fixture, which says why the
+    # planning limit is raised to 0.25 m/s for it)
+    from daemon.config import default_config_path
+
+    text = default_config_path().read_text()
+    assert "\nvelocity_m_per_s = 0.20\n" in text
+    fast = tmp_path / "fast.toml"
+    fast.write_text(text.replace("\nvelocity_m_per_s = 0.20\n", "\nvelocity_m_per_s = 0.25\n"))
+    rc = main(["experiment", "observer-offline", "--config", str(fast), "--hal", "emulator",
+               "--set", "cycles=2", "--set", "amplitude_m=0.078",
                "--set", "coulomb_min_speed_m_per_s=0.12", "--json", "--quiet", "--out", str(tmp_path)])
     assert rc == 0
     assert_gone(started_emulators, 1)
