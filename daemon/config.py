@@ -76,8 +76,10 @@ class Limits(_Strict):
     # A valve-driven cylinder moves at tenths of a metre per second; 5 m/s and 200 m/s^2 (20 g)
     # are beyond any electrohydraulic axis, so a larger value is a typo that would plan moves
     # the valve cannot follow (and the following-error check would then fault every move).
-    velocity_m_per_s: float = Field(0.40, gt=0, le=5.0, description="trajectory planning limit")
-    accel_m_per_s2: float = Field(6.0, gt=0, le=200.0, description="trajectory planning limit")
+    # Below 1 mm/s (a target's own lower bound too) or 0.01 m/s^2 a move over the stroke outlasts any
+    # targets.max_move_time_s; at 1e-300 the quintic's T^5 overflowed inside the planner.
+    velocity_m_per_s: float = Field(0.40, ge=1.0e-3, le=5.0, description="trajectory planning limit")
+    accel_m_per_s2: float = Field(6.0, ge=1.0e-2, le=200.0, description="trajectory planning limit")
 
     @model_validator(mode="after")
     def _order(self) -> Limits:

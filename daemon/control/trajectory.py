@@ -27,6 +27,9 @@ class TrajectoryError(ValueError):
     """A requested move cannot be planned inside the limits."""
 
 
+MAX_PLANNED_DURATION_S = 1.0e5  # far beyond any targets.max_move_time_s (at most 3600 s); T**5 stays finite
+
+
 def rest_to_rest_duration_s(distance_m: float, v_max_m_per_s: float, a_max_m_per_s2: float,
                             min_duration_s: float = 0.0) -> float:
     """Shortest T for which a rest-to-rest quintic over ``distance_m`` respects both limits."""
@@ -35,7 +38,11 @@ def rest_to_rest_duration_s(distance_m: float, v_max_m_per_s: float, a_max_m_per
     d = abs(distance_m)
     t_v = PEAK_VELOCITY_FACTOR * d / v_max_m_per_s
     t_a = math.sqrt(PEAK_ACCEL_FACTOR * d / a_max_m_per_s2)
-    return max(t_v, t_a, min_duration_s)
+    T = max(t_v, t_a, min_duration_s)
+    # A refusal, not an OverflowError out of T**5 (whoever called with limits that small).
+    if not T <= MAX_PLANNED_DURATION_S:
+        raise TrajectoryError(f"the move would take {T:.3g} s: the limits are too small for {d:.6g} m")
+    return T
 
 
 @dataclass(slots=True)

@@ -15,7 +15,7 @@ import time
 import tomllib
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import hal
@@ -298,6 +298,7 @@ def _wait_loop_time(d: Daemon, t_s: float, wall_s: float = 10.0) -> None:
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
 @given(mutations())
+@example({"axis_defaults.limits.velocity_m_per_s": 1e-300})  # once validated, then overflowed in the planner
 def test_any_config_that_validates_starts_and_stays_supervised(muts):
     try:
         cfg = check_config(parse_config(_apply(_BASE, muts)), "generated")

@@ -59,7 +59,10 @@ def cmds(ix: float, iy: float) -> list[ValveCommand]:
 
 
 def run_lockstep(seed: int, n: int = 300) -> list[tuple]:
-    with emulator(seed=seed) as (_, port):
+    # The valve watchdog runs on wall time in lockstep too: a 20 ms stall of this process (a loaded
+    # CI machine) trips it and adds its unsolicited frame (seq + 1, ST_VALVE_FAILSAFE), which is
+    # right but not what this test is about. Its own tests give it a tight time-out.
+    with emulator("--watchdog-ms", "5000", seed=seed) as (_, port):
         b = backend(port)
         try:
             out = []

@@ -144,3 +144,12 @@ def test_hold_brings_a_running_move_to_rest_smoothly_inside_the_limits(p0, first
         assert abs(traj.accel_m_per_s2) <= lim.accel_m_per_s2 * 1.01
     traj.evaluate(traj.t_end_s + 1.0)
     assert traj.velocity_m_per_s == 0.0 and traj.accel_m_per_s2 == 0.0
+
+
+@pytest.mark.parametrize("vmax, amax", [(1e-300, 3.0), (0.2, 1e-300), (5e-324, 5e-324)])
+def test_limits_too_small_to_plan_with_are_refused_not_an_overflow(vmax, amax):
+    """A planning limit of 1e-300 m/s (the config's hypothesis test found it) made T**5 overflow:
+    an OverflowError out of the planner, and in lockstep out of the tick. Now a TrajectoryError."""
+    limits = MoveLimits(vmax, amax, 0.0, 0.3)
+    with pytest.raises(TrajectoryError, match="too small"):
+        plan_move(0.0, 0.1, 0.0, 0.0, 0.15, limits)

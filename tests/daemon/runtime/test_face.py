@@ -22,7 +22,7 @@ from daemon.demo.run import free_tcp_port
 from daemon.net.client import DaemonClient
 from daemon.runtime.process import daemon_process
 from plant_emulator.process import emulator_process
-from tests.support.hil import NotifySocket
+from tests.support.hil import TOLERANT_STALE, NotifySocket
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -69,14 +69,18 @@ def _kill_face_and_wait_back(d, notify: NotifySocket) -> dict:
     assert face["lost_total"] == old["lost_total"] + 1 and face["restarts"] == old["restarts"] + 1
     assert face["last_loss"]["how"] == "killed by signal 9" and face["last_loss"]["was"] == "up"
     assert face["companion"] == {"events_lost": 0, "requests_refused": 0, "replies_refused": 0}
-    assert not [o for o in d.logs[start:] if o.get("event") == "fault"], "a fault while the face was gone"
+    faults = [(o.get("axis"), o.get("code"), o.get("message")) for o in d.logs[start:] if o.get("event") == "fault"]
+    assert not faults, f"a fault while the face was gone: {faults}"
     return st
 
 
 def test_killing_the_companion_leaves_the_axes_alone_and_it_comes_back(tmp_path):
     notify = NotifySocket(tmp_path / "notify.sock")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    sets = ["--set", "zenoh.enabled=true", "--set", f'zenoh.listen=["{ep}"]']
+    # The emulator shares this machine's CPUs with the respawned companion (a Python start-up, a
+    # burst of CPU) and the rest of the suite; the sensors of a real machine do not. The stale
+    # time-out is the tolerant one (tests/support/hil.py): this test is about the loop, not sensor_stale.
+    sets = ["--set", "zenoh.enabled=true", "--set", f'zenoh.listen=["{ep}"]', *TOLERANT_STALE]
     try:
         with emulator_process(["x", "y"], seed=6, lockstep=False, watchdog_ms=100.0) as emu:
             sets += ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}"]

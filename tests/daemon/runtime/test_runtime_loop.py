@@ -396,9 +396,10 @@ def test_controller_switch_refused_while_moving(cfg):
 def test_controlled_stop_brings_moving_axes_to_rest_then_disables(cfg):
     d = moving(cfg, 0.27)
     try:
-        wait_loop_time(d, d.loop.t_s + 0.15)
+        # a third into the 120 mm move (1.1 s at the 0.20 m/s limit): at speed, far from its end
+        wait_loop_time(d, d.loop.t_s + 0.35)
         v_before = abs(d.loop.slots[0].ctrl.trajectory.velocity_m_per_s)
-        assert v_before > 0.05
+        assert v_before > 0.1
         assert d.controlled_stop(5.0)
     finally:
         d.stop_loop()

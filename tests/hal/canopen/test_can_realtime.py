@@ -43,7 +43,10 @@ def test_sync_mode_in_real_time_moves_the_plant_and_stamps_the_sync():
         fresh = _run(b, [ValveCommand("x", 0.003)], 300)
         s = b.read()[0]
         assert not s.device_fault and s.valid
-        assert fresh >= 0.8 * 300  # a new sample (the answer to the previous SYNC) at nearly every tick
+        # A new sample (the answer to the previous SYNC) at most ticks. How many is a timing figure of
+        # this machine (`python -m bench can`): a loaded 2-core VM late by a tick loses the answer's
+        # tick (210 of 300 seen so), a broken SYNC path gives none.
+        assert fresh >= 0.5 * 300, fresh
         assert s.position_m > x0 + 1e-3  # 3 mA extends the rod
         assert abs(s.t_s - b._sync_t_s) < 0.005  # stamped with the monotonic time of its SYNC
         b.safe()  # real time: with a SYNC, so it acts now, without another write()
