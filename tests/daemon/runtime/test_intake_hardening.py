@@ -81,9 +81,10 @@ def test_the_issues_target_is_refused_and_the_loop_lives(cfg):
         a = it.handle_bytes(b'{"id":"c2","x_m":0.28,"max_velocity_m_per_s":0.002}', d.submit_target)
         assert not a.accepted and a.code == T.RUNTIME and "max_move_time_s" in a.reason, a
         assert d.loop_alive and d.loop.states() == (AxisState.ENABLED, AxisState.ENABLED)
-        # Past the validator (a script, a bug): the planner refuses a NaN plan itself.
+        # Past the validator (a script, a bug): the trajectory refuses an infinite duration itself
+        # (the planner's own check of a non-finite plan stays behind it).
         r = d.submit_target(TargetRequest("raw", {"x": 0.17}, max_velocity_m_per_s=BAD_VELOCITY))
-        assert not r.accepted and "not finite" in r.reason, r
+        assert not r.accepted and "the move would take inf s" in r.reason, r
         assert d.loop_alive and d.loop.states() == (AxisState.ENABLED, AxisState.ENABLED)
     finally:
         d.close()
