@@ -61,10 +61,14 @@ class ZenohConfig(_Strict):
     event_queue_size: int = Field(1024, ge=16, le=1 << 20,
                                   description="events waiting to be published; beyond it they are dropped and counted")
     # 1e5/s is past what a Python worker turns over; a bigger budget is no budget (flood protection off).
+    # The default is twice the 10 000/s flood a good sender must get through: the workers run in the
+    # companion process (no GIL shared with the tick), ~25 us of its CPU per rejected message, so the
+    # budget caps one worker near half a core (docs/zenoh.md, "Ingress under a flood").
     ingress_budget_per_s: int = Field(
-        200, ge=10, le=100_000,
+        20_000, ge=10, le=100_000,
         description="most messages per second one ingress worker (targets put, targets query, commands) turns "
-                    "over to Python; a flood beyond it is dropped inside Zenoh's ring channel")
+                    "over to Python: a bound on the companion's CPU under a flood; beyond it messages are dropped "
+                    "inside Zenoh's ring channel, good ones with the bad")
 
 
 class TargetPolicy(_Strict):

@@ -55,6 +55,10 @@ from daemon.runtime.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBuck
 from daemon.runtime.telemetry import HEAD_PIN
 
 _RING_CAPACITY = 32          # messages a channel holds for its worker; older ones dropped inside Zenoh
+# The targets subscriber's ring: 25 ms of a 10 000/s flood, so a companion descheduled for a few ms
+# on a busy machine (its worker is SCHED_OTHER) loses nothing; its worker drains the backlog at
+# ~40 000/s, so a good target queued behind a full ring waits at most ~6 ms. Older are superseded.
+_TARGETS_RING_CAPACITY = 256
 _REJECT_EVENTS_HZ = 20.0     # network-side rejection events published at most this often (burst as many)
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -119,7 +123,7 @@ class ZenohService:
             self._workers.append(DrainWorker(name, entity.handler, fn, budget, finish))
 
         ring = zenoh.handlers.RingChannel
-        drain("zenoh-targets-put", s.declare_subscriber(k.targets, ring(_RING_CAPACITY)), self._on_target_put)
+        drain("zenoh-targets-put", s.declare_subscriber(k.targets, ring(_TARGETS_RING_CAPACITY)), self._on_target_put)
         drain("zenoh-targets-get", s.declare_queryable(k.targets, ring(_RING_CAPACITY)), self._on_target_query,
               _drop_query)
         drain("zenoh-cmd", s.declare_queryable(k.cmd_all, ring(_RING_CAPACITY)), self._on_command, _drop_query)

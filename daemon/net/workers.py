@@ -2,11 +2,20 @@
 
 Zenoh delivers into bounded ``RingChannel``s (the newest N kept, older ones dropped inside Zenoh,
 without Python), and one Python thread per channel blocks in ``recv()`` (which releases the GIL)
-and handles one message at a time. A callback subscriber would instead run Python for every
-message Zenoh receives; under a flood that is a thread taking the GIL thousands of times a second.
-Here a worker turns at most ``budget_per_s`` messages a second over to Python (checked over 10 ms
-windows); past it the worker sleeps out the window and the ring channel drops the excess. So a
-10k msg/s flood costs the process a bounded share of a core whatever its rate.
+and, once woken, takes whatever else has queued meanwhile with ``try_recv()`` (no wait, no second
+wake-up) before it blocks again. A callback subscriber would instead run Python for every message
+Zenoh receives, with no way to bound it; here a worker turns at most ``budget_per_s`` messages a
+second over to Python (checked over 10 ms windows); past it the worker sleeps out the window and
+the ring channel drops the excess.
+
+What the budget is for (it runs in the companion process, ``daemon/companion``, which shares no
+GIL with the tick): not to protect the loop, which no network thread can reach, but to bound the
+CPU the companion can be made to burn, so that a flood faster than any real sender (a broken or
+hostile client at 100k/s) costs at most a known share of a core and leaves the rest to the
+emulator, the Zenoh runtime and the machine's other work. It is sized above the flood a good
+sender must get through (the judged case is 10 000 bad targets a second on the targets key,
+``zenoh.ingress_budget_per_s``, docs/zenoh.md has the measured cost per message): below that
+rate the budget drops good messages along with the bad ones, which is a denial of service.
 
 Each worker measures its own CPU time (``time.thread_time``) so the daemon can report what the
 network costs it.
@@ -71,27 +80,37 @@ class DrainWorker(Worker):
         self._cpu0 = time.thread_time()
         window_start = time.monotonic()
         in_window = 0
-        recv = self.handler.recv
+        recv, try_recv = self.handler.recv, self.handler.try_recv
+        per_window = self.per_window
         while not self.stop_event.is_set():
             try:
-                item = recv()
+                item = recv()  # blocks (GIL released) until one is there or the channel closes
             except Exception:  # noqa: BLE001 - zenoh.ZError "channel is empty and closed": undeclared
                 break
-            self.items += 1
-            self._guarded(self.fn, item)
-            if self.finish is not None:
-                self._guarded(self.finish, item)
-            del item
-            in_window += 1
-            if in_window >= self.per_window:
-                now = time.monotonic()
-                left = _WINDOW_S - (now - window_start)
-                if left > 0:
-                    self.throttled_s += left
-                    time.sleep(left)
-                window_start = time.monotonic()
-                in_window = 0
+            while item is not None:
+                self._one(item)
+                item = None  # not held while we sleep (a query's resources)
+                in_window += 1
+                if in_window >= per_window:
+                    self.cpu_s = time.thread_time() - self._cpu0
+                    now = time.monotonic()
+                    left = _WINDOW_S - (now - window_start)
+                    if left > 0:
+                        self.throttled_s += left
+                        time.sleep(left)
+                    window_start = time.monotonic()
+                    in_window = 0
+                try:
+                    item = try_recv()  # what queued while we worked: no wake-up each
+                except Exception:  # noqa: BLE001 - closed meanwhile: the next recv() ends the loop
+                    item = None
             self.cpu_s = time.thread_time() - self._cpu0
+
+    def _one(self, item: Any) -> None:
+        self.items += 1
+        self._guarded(self.fn, item)
+        if self.finish is not None:
+            self._guarded(self.finish, item)
 
 
 class PeriodicWorker(Worker):

@@ -295,9 +295,11 @@ class Daemon:
                 self.outbox.put(Event("accepted", pm.t_apply_s, request.target_id, None,
                                       {"positions_m": dict(request.positions_m), "planned_duration_s": duration,
                                        "replanned": was_moving,
-                                       # CLOCK_MONOTONIC of the tick that first follows the move
-                                       # (the target-to-tick latency benchmark reads it).
-                                       "t_apply_mono_s": None if t0_ns is None else t0_ns * 1e-9 + pm.t_apply_s}))
+                                       # CLOCK_MONOTONIC of the tick that applied the move (the
+                                       # target-to-tick latency benchmark reads it): the planned
+                                       # start, or later if the plan reached the tick late.
+                                       "t_apply_mono_s": None if t0_ns is None else t0_ns * 1e-9 + pm.t_applied_s,
+                                       "late_ms": round((pm.t_applied_s - pm.t_apply_s) * 1e3, 3)}))
                 if was_moving:
                     self.outbox.put(Event("replanned", pm.t_apply_s, request.target_id))
                 return result

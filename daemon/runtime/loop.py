@@ -394,6 +394,7 @@ class ControlLoop:
             self.active_serial = pm.serial
             self.active_applied_s = t_s
         self.events.record(_EV_APPLIED, t_s, -1, 0, pm.serial, t_end, t_s)
+        pm.t_applied_s = t_s
         pm.finish(True)
 
     def _service_mailbox(self, t_s: float, samples) -> None:

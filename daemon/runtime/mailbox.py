@@ -40,7 +40,7 @@ class ApplyMove(Reply):
     finds another one (a newer move or a state change slipped in), the plan is stale: LATE.
     """
 
-    __slots__ = ("serial", "axes", "trajectories", "t_apply_s", "then_disable", "expect")
+    __slots__ = ("serial", "axes", "trajectories", "t_apply_s", "then_disable", "expect", "t_applied_s")
 
     def __init__(self, serial: int, axes: tuple[int, ...], trajectories: tuple[Trajectory, ...],
                  t_apply_s: float, expect: tuple[tuple[int, int], ...], then_disable: bool = False) -> None:
@@ -51,6 +51,7 @@ class ApplyMove(Reply):
         self.t_apply_s = t_apply_s
         self.then_disable = then_disable
         self.expect = expect  # (axis index, state-generation) pairs the plan assumed
+        self.t_applied_s = -1.0  # set by the tick that applied it (a plan that came late: after t_apply_s)
 
 
 class CommandKind(enum.IntEnum):

@@ -76,7 +76,7 @@ def decode_object(data: bytes | str, what: str = "payload") -> dict[str, Any]:
     else:
         text = data
     try:
-        obj = json.loads(text, object_pairs_hook=_no_repeated_keys, parse_constant=_no_constants)
+        obj = _DECODER.decode(text)
     except PayloadError:
         raise
     except json.JSONDecodeError as exc:
@@ -87,7 +87,13 @@ def decode_object(data: bytes | str, what: str = "payload") -> dict[str, Any]:
                                  f"(at most {MAX_DEPTH} levels are allowed)") from None
     except ValueError as exc:  # an int of more than 4300 digits
         raise PayloadError(JSON, f"{what} is not valid JSON: {exc}") from None
-    depth = nesting_depth(obj)
+    # Every array or object opens with a bracket, so a text with at most MAX_DEPTH of them nests
+    # no deeper (brackets inside strings only over-count): the walk is for the rest. Two C scans
+    # instead of a Python walk per message, which a flood of flat objects makes worth it.
+    if text.count("{") + text.count("[") <= MAX_DEPTH:
+        depth = 1
+    else:
+        depth = nesting_depth(obj)
     if depth > MAX_DEPTH:
         raise PayloadError(JSON, f"{what} nests {depth} levels deep, more than the {MAX_DEPTH} allowed")
     if not isinstance(obj, dict):
@@ -106,6 +112,11 @@ def _no_repeated_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 def _no_constants(name: str) -> Any:
     raise PayloadError(NON_FINITE, f"payload contains {name}: values must be finite numbers (and {name} is not JSON)")
+
+
+#: Built once: ``json.loads`` with hooks builds a new decoder for every call (~2 us, a sixth of a
+#: rejected message's cost). A JSONDecoder keeps no state between calls, so one is shared.
+_DECODER = json.JSONDecoder(object_pairs_hook=_no_repeated_keys, parse_constant=_no_constants)
 
 
 def unknown_keys(keys: Iterable[str], known: Iterable[str], noun: str = "field") -> str:

@@ -39,6 +39,12 @@ its answer once it has been parsed, whether the target was accepted or rejected,
 LRU (``duplicate_cache_size``): a corrected target needs a new id. Rejections that happen before
 the id is read (size, encoding, JSON) are not remembered, nor are rate rejections (transient: a
 retry with the same id after a pause is processed) and runtime errors.
+
+Two LRUs of that size: one for the targets that reached ``submit`` (at most ``max_rate_hz`` of
+them a second, so 1024 of them last 20 s at 50 Hz), one for those refused here on their content.
+A flood of bad targets, each with a new id, churns only the second: with one LRU 10 000 of them
+a second evicted every accepted id within 0.1 s, and a retried copy of an accepted target (a query
+repeated after a time-out) was run again, possibly after a newer target, moving the axis back.
 """
 
 from __future__ import annotations
@@ -281,7 +287,8 @@ class TargetIntake:
         self.max_payload_bytes = max_payload_bytes
         self.max_rate_hz = max_rate_hz
         self.bucket = TokenBucket(max_rate_hz, rate_burst, clock)
-        self.cache = DuplicateCache(duplicate_cache_size)
+        self.cache = DuplicateCache(duplicate_cache_size)           # submitted: accepted or refused by the runtime
+        self.refused_cache = DuplicateCache(duplicate_cache_size)   # refused here on their content (module docstring)
         self.counters = IntakeCounters()
         self._lock = threading.Lock()
         self.newest_accepted_ns = -1  # arrival stamp of the newest target accepted through here
@@ -310,7 +317,7 @@ class TargetIntake:
             try:
                 obj = self.validator.decode(read())
                 tid = self.validator.target_id(obj)
-                earlier = self.cache.get(tid)
+                earlier = self.cache.get(tid) or self.refused_cache.get(tid)
                 if earlier is not None:
                     c.duplicates += 1
                     return replace(earlier, duplicate=True, submitted=False)
@@ -322,7 +329,7 @@ class TargetIntake:
             except _Reject as rej:
                 answer = self._rejected(tid, rej.code, rej.reason)
                 if tid is not None:
-                    self.cache.put(tid, answer)
+                    self.refused_cache.put(tid, answer)
                 return answer
             if not self.bucket.allow():
                 return self._rejected(tid, RATE, f"targets arrive faster than the {self.max_rate_hz:g} Hz allowed "

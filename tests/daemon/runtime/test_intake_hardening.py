@@ -320,9 +320,12 @@ def test_the_intake_refuses_stale_targets_before_the_rate_and_remembers_why(cfg)
 
 def test_flood_then_a_legit_target_the_legit_one_stays_and_no_rejection_goes_untold():
     """10,000 valid distinct targets put in about a second, then one by query: once accepted, the
-    flood's leftovers in the ring (32 of them, ~170 ms of draining) never replace it. Every put
-    refused while the rejection events were rate-limited is counted where the sender can see it."""
-    cfg = load_config(None, [f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]', "zenoh.multicast_scouting=false"])
+    flood's leftovers in the ring (256 of them, ~130 ms of draining) never replace it. Every put
+    refused while the rejection events were rate-limited is counted where the sender can see it.
+    The worker's budget is held below the flood's rate so that leftovers are still queued when the
+    legit target is accepted (at the default budget the worker keeps up and none are left)."""
+    cfg = load_config(None, [f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]', "zenoh.multicast_scouting=false",
+                             "zenoh.ingress_budget_per_s=2000"])
     d, _ = enabled(cfg, run_loop=True)
     svc = ZenohService(d, cfg).start()
     try:
@@ -343,7 +346,7 @@ def test_flood_then_a_legit_target_the_legit_one_stays_and_no_rejection_goes_unt
                 assert r["code"] == T.RATE, (r, d.active_faults())
                 time.sleep(0.01)
             assert legit is not None
-            time.sleep(0.6)  # longer than the ring took to drain (~170 ms)
+            time.sleep(0.6)  # longer than the ring took to drain (~130 ms)
             x = d.loop.slots[0]
             assert x.target_m == pytest.approx(legit_x), \
                 f"a stale flood target replaced {legit} (flood {flood_s:.2f} s)"

@@ -223,3 +223,22 @@ def test_answer_json_round_trips():
     a = T.TargetAnswer("x", False, T.LIMITS, "why")
     assert json.loads(json.dumps(a.to_json())) == {"id": "x", "accepted": False, "code": "limits", "reason": "why",
                                                    "replanned": False, "planned_duration_s": 0.0, "duplicate": False}
+
+
+def test_a_flood_of_refused_ids_does_not_evict_an_accepted_one():
+    """Once one LRU held every id: bad targets with new ids (a flood) pushed the accepted ones out,
+    and a retried copy of an accepted target ran again. Refusals now churn their own LRU."""
+    clock = Clock()
+    it = intake(clock)  # duplicate_cache_size 4
+    submit = Submit()
+    assert send(it, {"id": "good", "x_m": 0.1}, submit).accepted
+    for i in range(50):
+        assert send(it, {"id": f"bad{i}", "x_m": 5.0}, submit).code == T.LIMITS
+    clock.t += 1.0
+    again = send(it, {"id": "good", "x_m": 0.1}, submit)
+    assert again.duplicate and again.accepted
+    assert len(submit.calls) == 1
+    assert len(it.cache) == 1 and len(it.refused_cache) == 4
+    # and a refused id is still answered as refused (its own LRU, newest kept)
+    assert send(it, {"id": "bad49", "x_m": 0.1}, submit).duplicate
+    assert len(submit.calls) == 1
