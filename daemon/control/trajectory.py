@@ -228,6 +228,33 @@ def _dense_peaks(seg: QuinticSegment, samples: int) -> tuple[float, float, float
     return float(p.min()), float(p.max()), float(np.abs(v).max()), float(np.abs(a).max())
 
 
+def _may_fit(durations: list[float], p0: float, v0: float, a0: float, p1: float,
+             v_lim: float, a_lim: float, samples: int = 20) -> list[float]:
+    """The durations, in order, less those whose sampled peak |v| or |a| is over the limit.
+
+    A replan tries up to 60 durations and ``_inside`` costs ~25 us each, over a millisecond in all
+    on the thread that shares the loop's process; one array test of all of them costs a fraction.
+    Only a screen: each survivor still gets ``_inside``, in order, so the plan is the one the
+    one-by-one search finds. It is conservative: its ``samples`` points are a subset of
+    ``_inside``'s 100 (20 divides 100), so its peak is never above ``_inside``'s, and a candidate
+    is dropped only when that peak exceeds the limit by more than 1e-9 relative, far beyond the
+    rounding between the two evaluations. The coefficients are ``QuinticSegment.set``'s with
+    v1 = a1 = 0 (paper section VI-A's quintic).
+    """
+    T = np.asarray(durations)[:, None]
+    T2 = T * T
+    h = p1 - p0
+    c1, c2 = v0, 0.5 * a0
+    c3 = (20.0 * h - 12.0 * v0 * T - 3.0 * a0 * T2) / (2.0 * T2 * T)
+    c4 = (-30.0 * h + 16.0 * v0 * T + 3.0 * a0 * T2) / (2.0 * T2 * T2)
+    c5 = (12.0 * h - 6.0 * v0 * T - a0 * T2) / (2.0 * T2 * T2 * T)
+    tau = T * (np.arange(samples + 1) / samples)
+    v = (((5.0 * c5 * tau + 4.0 * c4) * tau + 3.0 * c3) * tau + 2.0 * c2) * tau + c1
+    a = ((20.0 * c5 * tau + 12.0 * c4) * tau + 6.0 * c3) * tau + 2.0 * c2
+    ok = (np.abs(v).max(axis=1) <= v_lim * (1.0 + 1e-9)) & (np.abs(a).max(axis=1) <= a_lim * (1.0 + 1e-9))
+    return [d for d, keep in zip(durations, ok.tolist(), strict=True) if keep]
+
+
 def _inside(seg: QuinticSegment, v_lim: float, a_lim: float, limits: MoveLimits) -> bool:
     """Peaks inside the limits. The vectorised grid decides most candidates at once (a replan tries
     dozens, and the Python ``extrema`` costs ~0.1 ms each); only a candidate whose sampled position
@@ -291,11 +318,14 @@ def plan_move(t0_s: float, p0: float, v0: float, a0: float, target_m: float, lim
     v_lim, a_lim = _replan_peaks(v0, a0, limits)
     seg = QuinticSegment()
     T = max(0.25 * t_rr, limits.min_duration_s, duration_s or 0.0, 0.01)
+    durations = []
     for _ in range(60):
+        durations.append(T)
+        T *= 1.08
+    for T in _may_fit(durations, p0, v0, a0, target_m, v_lim, a_lim):
         seg.set(t0_s, T, p0, v0, a0, target_m)
         if _inside(seg, v_lim, a_lim, limits):
             return Trajectory(seg)
-        T *= 1.08
     # Stop first, then go.
     stop = plan_stop(t0_s, p0, v0, a0, limits)
     if stop is not None:

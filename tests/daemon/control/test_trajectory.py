@@ -3,7 +3,7 @@
 import math
 
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.control.trajectory import (
@@ -144,3 +144,43 @@ def test_hold_brings_a_running_move_to_rest_smoothly_inside_the_limits(p0, first
         assert abs(traj.accel_m_per_s2) <= lim.accel_m_per_s2 * 1.01
     traj.evaluate(traj.t_end_s + 1.0)
     assert traj.velocity_m_per_s == 0.0 and traj.accel_m_per_s2 == 0.0
+
+
+def _one_by_one(t0_s, p0, v0, a0, target_m, limits, duration_s=None):
+    """The replan search before the array screen: each duration tried in turn with ``_inside``."""
+    from daemon.control.trajectory import _inside, _replan_peaks
+
+    t_rr = rest_to_rest_duration_s(target_m - p0, limits.velocity_m_per_s, limits.accel_m_per_s2,
+                                   limits.min_duration_s)
+    v_lim, a_lim = _replan_peaks(v0, a0, limits)
+    seg = QuinticSegment()
+    T = max(0.25 * t_rr, limits.min_duration_s, duration_s or 0.0, 0.01)
+    for _ in range(60):
+        seg.set(t0_s, T, p0, v0, a0, target_m)
+        if _inside(seg, v_lim, a_lim, limits):
+            return seg
+        T *= 1.08
+    return None
+
+
+@settings(max_examples=300, deadline=None)
+@given(p0=st.floats(0.02, 0.28), first=st.floats(0.02, 0.28), frac=st.floats(0.02, 0.9),
+       target=st.floats(0.02, 0.28), slow=st.booleans())
+@example(p0=0.150, first=0.152, frac=0.3, target=0.150, slow=False)  # the 50 Hz tracking case
+def test_replan_screen_finds_the_plan_the_one_by_one_search_finds(p0, first, frac, target, slow):
+    """``plan_move`` screens its candidate durations as one array before trying each: it must keep
+    every candidate the one-by-one search would take, so the replan is exactly the same quintic."""
+    limits = MoveLimits(0.25, 3.0, 0.01, 0.29)
+    move = plan_move(0.0, p0, 0.0, 0.0, first, limits)
+    t = frac * move.t_end_s
+    p, v, a = move.state_at(t)
+    assume(v != 0.0 or a != 0.0)  # at rest: the exact rest-to-rest plan, no search
+    want = _one_by_one(t, p, v, a, target, limits, 0.5 if slow else None)
+    got = plan_move(t, p, v, a, target, limits, 0.5 if slow else None, current=move)
+    if want is None:  # stop first, then go (or finish the running move): not the screened path
+        assert got.second is not None
+        return
+    assert got.second is None
+    s = got.first
+    assert (s.duration_s, s.c0, s.c1, s.c2, s.c3, s.c4, s.c5) == \
+        (want.duration_s, want.c0, want.c1, want.c2, want.c3, want.c4, want.c5)
