@@ -4,18 +4,27 @@
 Zenoh on 127.0.0.1 (its network face in the companion process, the loop alone in the real-time
 process: docs/architecture.md, "Processes"), a flooder process putting 10 000 bad targets/s on
 the targets key for the whole run, and this process putting good targets at 50 Hz (small
-alternating moves) as the vision computer would, first 3 s without the flood (the reference), then
-with it. Under the flood most good puts never reach Python: the targets subscriber's Zenoh ring
-(32 messages) and its worker's ingress budget drop the excess whatever it is (daemon/net/workers.py),
-so ``applied`` says on how many the figures stand. Latency = the ``accepted`` event's
-``t_apply_mono_s`` (CLOCK_MONOTONIC of the first tick that follows the move) - the time of the put
-(same host, same clock). It includes ``loop.target_apply_margin_s`` (the move is planned that far
-ahead so that it starts on a tick boundary); ``beyond_margin`` takes it out.
-At the end: faults (must be none) and the loop's own timing summary over the run.
+alternating moves, so every target after the first replans a running move) as the vision
+computer would, first 3 s without the flood (the reference), then with it. ``applied`` says how
+many good puts made it through (under the flood the targets worker must turn over every message:
+a good one dropped in Zenoh's ring is lost with the bad; docs/zenoh.md, "Ingress under a flood").
+
+Latency = the ``accepted`` event's ``t_apply_mono_s`` (CLOCK_MONOTONIC of the tick that applied
+the move) - the time of the put (same host, same clock). It includes
+``loop.target_apply_margin_s`` (the move is planned that far ahead so that it starts on a tick
+boundary); ``beyond the margin`` takes it out. Two hops from the same event: put -> planning
+starts (Zenoh, the companion's worker and intake, the shared-memory mailbox, the face thread) and
+planning -> the tick (planning, the hand-over, the tick that takes it); ``late`` counts the moves
+whose plan reached the tick after its planned start.
+
+The companion's CPU over the flood (``/proc``, its whole process: Zenoh's threads too) and the
+targets worker's own (``thread_time``), per message it turned over. At the end: faults (must be
+none) and the loop's own timing summary over the run.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import threading
 import time
@@ -25,6 +34,25 @@ import numpy as np
 
 from bench import BenchOptions, benchmark
 from bench.net import _finish, _peer
+
+
+def _proc_cpu_s(pid: int | None) -> float:
+    """utime + stime of a process (all its threads), from /proc; 0 if unknown."""
+    if not pid:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _targets_worker(st: dict) -> dict:
+    return st.get("net", {}).get("workers", {}).get("zenoh-targets-put", {})
+
+
+def _pct(a: np.ndarray) -> str:
+    return f"{np.percentile(a, 50) * 1e3:.2f}/{np.percentile(a, 99) * 1e3:.2f}"
 
 
 @benchmark("target-latency")
@@ -39,7 +67,6 @@ def target_latency(opts: BenchOptions, rate_hz: float = 50.0, flood_hz: float = 
     margin_s = cfg.loop.target_apply_margin_s
     seconds = max(5.0, opts.seconds)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    out: dict = {}
     with tempfile.TemporaryDirectory() as tmp, \
             emulator_process(["x", "y"], seed=5, lockstep=False, watchdog_ms=20.0) as emu:
         sets = ["--set", "hal.backend=emulator", "--set", f"hal.options.port={emu.port}",
@@ -48,13 +75,13 @@ def target_latency(opts: BenchOptions, rate_hz: float = 50.0, flood_hz: float = 
         with daemon_process(default_config_path(), Path(tmp) / "ctl.sock", extra=sets), \
                 DaemonClient(cfg, connect=[ep]) as c:
             assert c.alive(10.0) and c.command("enable")["ok"]
-            applied: dict[str, float] = {}
+            applied: dict[str, dict] = {}
             lock = threading.Lock()
 
             def on_event(ev: dict) -> None:
                 if ev.get("kind") == "accepted" and ev.get("data", {}).get("t_apply_mono_s"):
                     with lock:
-                        applied[str(ev["target_id"])] = ev["data"]["t_apply_mono_s"]
+                        applied[str(ev["target_id"])] = ev["data"]
 
             sub = c.subscribe_events(on_event)
             pub = c.session.declare_publisher(c.keys.targets)
@@ -73,30 +100,55 @@ def target_latency(opts: BenchOptions, rate_hz: float = 50.0, flood_hz: float = 
             flood = _peer("flood", "--connect", ep, "--machine", cfg.machine, "--seconds", f"{flood_s + 1:g}",
                           "--rate-hz", f"{flood_hz:g}")
             time.sleep(1.0)  # the flood is on before the first good target
+            st0 = c.status()
+            pid = st0.get("face", {}).get("pid")
+            cpu0, w0, t_flood0 = _proc_cpu_s(pid), _targets_worker(st0), time.monotonic()
             put_targets("flood", int(flood_s * rate_hz))
+            st1 = c.status()
+            cpu1, w1, t_flood1 = _proc_cpu_s(pid), _targets_worker(st1), time.monotonic()
             flooded = _finish(flood, flood_s + 30)
             time.sleep(0.5)
             sub.undeclare()
             pub.undeclare()
             st = c.status()
-    out = {"target_apply_margin_ms": margin_s * 1e3,
-           "flooder": {k: flooded[k] for k in ("sent", "rate_hz") if k in flooded},
-           "faults": st.get("faults"), "overruns": st.get("loop", {}).get("overruns"),
-           "ticks": st.get("loop", {}).get("ticks"),
-           "wake_p99_us": st.get("loop", {}).get("wake_latency_us", {}).get("p99_us")}
+    span_s = t_flood1 - t_flood0
+    items = w1.get("items", 0) - w0.get("items", 0)
+    worker_cpu_s = w1.get("cpu_s", 0.0) - w0.get("cpu_s", 0.0)
+    out: dict = {"target_apply_margin_ms": margin_s * 1e3,
+                 "flooder": {k: flooded[k] for k in ("sent", "rate_hz") if k in flooded},
+                 "companion": {"cpu_pct": round(100 * (cpu1 - cpu0) / span_s, 1),
+                               "targets_worker_cpu_pct": round(100 * worker_cpu_s / span_s, 1),
+                               "targets_worker_msgs_per_s": round(items / span_s),
+                               "us_per_msg": round(worker_cpu_s / items * 1e6, 1) if items else None,
+                               "throttled_s": round(w1.get("throttled_s", 0.0) - w0.get("throttled_s", 0.0), 3),
+                               "rejected": sum(st.get("net", {}).get("targets", {}).get("rejected", {}).values())},
+                 "faults": st.get("faults"), "overruns": st.get("loop", {}).get("overruns"),
+                 "ticks": st.get("loop", {}).get("ticks"),
+                 "wake_p99_us": st.get("loop", {}).get("wake_latency_us", {}).get("p99_us")}
     for phase, puts in put_t.items():
-        lat = np.array([applied[t] - puts[t] for t in puts if t in applied])
+        got = [(puts[t], applied[t]) for t in puts if t in applied]
+        lat = np.array([d["t_apply_mono_s"] - p for p, d in got])
         out[phase] = {"sent": len(puts), "applied": int(lat.size)}
         if lat.size:
+            to_plan = np.array([d["t_plan_mono_s"] - p for p, d in got])
             out[phase].update(p50_ms=float(np.percentile(lat, 50) * 1e3), p99_ms=float(np.percentile(lat, 99) * 1e3),
                               max_ms=float(lat.max() * 1e3),
-                              beyond_margin_p99_ms=float((np.percentile(lat, 99) - margin_s) * 1e3))
+                              beyond_margin_p99_ms=float((np.percentile(lat, 99) - margin_s) * 1e3),
+                              put_to_plan_ms=_pct(to_plan), plan_to_tick_ms=_pct(lat - to_plan),
+                              late=sum(1 for _, d in got if d.get("late_ms", 0.0) > 0.5))
     if not opts.as_json:
         for phase in ("quiet", "flood"):
             r = out[phase]
             figs = (f"p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.2f} ms, p99 beyond the "
                     f"margin {r['beyond_margin_p99_ms']:.2f} ms" if r["applied"] else "none applied")
             print(f"target put -> first tick, {phase}: {r['applied']}/{r['sent']} applied; {figs}", flush=True)
-        print(f"flooder {out['flooder']}; margin {out['target_apply_margin_ms']:.1f} ms; loop: {out['overruns']} "
-              f"overruns in {out['ticks']} ticks, wake p99 {out['wake_p99_us']} us; faults {out['faults']}", flush=True)
+            if r["applied"]:
+                print(f"  hops p50/p99: put -> planning starts {r['put_to_plan_ms']} ms, planning -> the tick "
+                      f"{r['plan_to_tick_ms']} ms; {r['late']} reached the tick late", flush=True)
+        co = out["companion"]
+        print(f"companion under the flood: {co['cpu_pct']} % of a core (targets worker "
+              f"{co['targets_worker_cpu_pct']} %: {co['targets_worker_msgs_per_s']} msg/s, {co['us_per_msg']} us each, "
+              f"throttled {co['throttled_s']} s); flooder {out['flooder']}", flush=True)
+        print(f"loop: {out['overruns']} overruns in {out['ticks']} ticks, wake p99 {out['wake_p99_us']} us; "
+              f"margin {out['target_apply_margin_ms']:.1f} ms; faults {out['faults']}", flush=True)
     return out

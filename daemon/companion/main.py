@@ -28,6 +28,7 @@ from daemon.config import DaemonConfig
 from daemon.exit_codes import FAILED, USAGE
 
 _PR_SET_PDEATHSIG = 1
+_SWITCH_INTERVAL_S = 5e-4
 
 
 def _die_with_parent(parent_pid: int) -> bool:
@@ -60,7 +61,12 @@ def _ordinary_priority() -> None:
     (``daemon/timing/rt.py``, ``setup_helper_threads``), and we inherit that from the thread that
     spawned us. Here no thread shares that GIL, so none needs it, and a FIFO companion would take
     a core from every ordinary process (the plant emulator in development) for as long as it
-    computes: its start-up alone is a second of imports. Lowering is always permitted."""
+    computes: its start-up alone is a second of imports. Lowering is always permitted. The network
+    service's threads then run at the lowest FIFO priority (``daemon.net.workers.set_fifo``), Zenoh's
+    runtime threads with them (created with the session from this thread, raised for that moment):
+    the Python threads' work is bounded by the ingress budget and their periods, Zenoh's by the
+    network's rate (it drops a flood's excess in its rings without Python). Measured: at
+    SCHED_OTHER on a busy machine a 10 000/s flood kept the targets ring full for tens of ms."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (OSError, AttributeError):
@@ -72,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     if not _die_with_parent(args.parent_pid):
         return FAILED
     _ordinary_priority()  # before the imports
+    # A thread waiting for the GIL waits out the holder's switch interval (5 ms by default): the
+    # targets worker must not wait that long behind the telemetry publisher.
+    sys.setswitchinterval(_SWITCH_INTERVAL_S)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from daemon.systemd.logging import configure_logging, get_logger
 
@@ -106,15 +115,22 @@ def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Even
         if cfg.zenoh.enabled:
             from daemon.net.service import ZenohService
             from daemon.net.session import NetError
+            from daemon.net.workers import set_fifo
 
+            # Zenoh's runtime threads are created with the session and inherit this thread's policy.
+            fifo = set_fifo(cfg.loop.helper_priority) if cfg.loop.helper_priority > 0 else 0
             try:
-                zsvc = ZenohService(handle, cfg).start()
+                zsvc = ZenohService(handle, cfg, priority=cfg.loop.helper_priority).start()
             except NetError as err:
                 log.error("start-up failed: zenoh", error=str(err))
                 handle.notify("failed", error=f"zenoh: {err}")
                 return FAILED
-            log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen), connect=list(cfg.zenoh.connect),
-                     config_file=cfg.zenoh.config_file, prefix=f"hydrotrack/{cfg.machine}")
+            finally:
+                if fifo:
+                    _ordinary_priority()  # this thread only heartbeats; the control socket's are ordinary
+            log.info("zenoh", fifo=fifo, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen),
+                     connect=list(cfg.zenoh.connect), config_file=cfg.zenoh.config_file,
+                     prefix=f"hydrotrack/{cfg.machine}")
         srv = ControlServer(sock_path, handle, cfg, log)
         try:
             srv.start()

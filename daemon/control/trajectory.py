@@ -228,14 +228,18 @@ def _dense_peaks(seg: QuinticSegment, samples: int) -> tuple[float, float, float
     return float(p.min()), float(p.max()), float(np.abs(v).max()), float(np.abs(a).max())
 
 
+_SCREEN_SAMPLES = 20
+_SCREEN_GRID = np.arange(_SCREEN_SAMPLES + 1) / _SCREEN_SAMPLES  # built once: fewer numpy calls per plan
+
+
 def _may_fit(durations: list[float], p0: float, v0: float, a0: float, p1: float,
-             v_lim: float, a_lim: float, samples: int = 20) -> list[float]:
+             v_lim: float, a_lim: float) -> list[float]:
     """The durations, in order, less those whose sampled peak |v| or |a| is over the limit.
 
     A replan tries up to 60 durations and ``_inside`` costs ~25 us each, over a millisecond in all
     on the thread that shares the loop's process; one array test of all of them costs a fraction.
     Only a screen: each survivor still gets ``_inside``, in order, so the plan is the one the
-    one-by-one search finds. It is conservative: its ``samples`` points are a subset of
+    one-by-one search finds. It is conservative: its 20 points are a subset of
     ``_inside``'s 100 (20 divides 100), so its peak is never above ``_inside``'s, and a candidate
     is dropped only when that peak exceeds the limit by more than 1e-9 relative, far beyond the
     rounding between the two evaluations. The coefficients are ``QuinticSegment.set``'s with
@@ -248,7 +252,7 @@ def _may_fit(durations: list[float], p0: float, v0: float, a0: float, p1: float,
     c3 = (20.0 * h - 12.0 * v0 * T - 3.0 * a0 * T2) / (2.0 * T2 * T)
     c4 = (-30.0 * h + 16.0 * v0 * T + 3.0 * a0 * T2) / (2.0 * T2 * T2)
     c5 = (12.0 * h - 6.0 * v0 * T - a0 * T2) / (2.0 * T2 * T2 * T)
-    tau = T * (np.arange(samples + 1) / samples)
+    tau = T * _SCREEN_GRID
     v = (((5.0 * c5 * tau + 4.0 * c4) * tau + 3.0 * c3) * tau + 2.0 * c2) * tau + c1
     a = ((20.0 * c5 * tau + 12.0 * c4) * tau + 6.0 * c3) * tau + 2.0 * c2
     ok = (np.abs(v).max(axis=1) <= v_lim * (1.0 + 1e-9)) & (np.abs(a).max(axis=1) <= a_lim * (1.0 + 1e-9))

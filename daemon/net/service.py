@@ -4,7 +4,7 @@ commands as queryables, a liveliness token. Built against ``daemon.runtime.api.R
 Threads (all ordinary Python threads; the tick never calls Zenoh and never waits on these):
 
 ==================  ============================================================================
-zenoh-targets-put   drains the targets subscriber (RingChannel), budgeted (``workers``)
+zenoh-targets-put   drains the targets subscriber (RingChannel, 256), budgeted (``workers``)
 zenoh-targets-get   drains the targets queryable, replies with the answer
 zenoh-cmd           drains the ``cmd/*`` queryable
 zenoh-status-get    drains the ``status`` queryable (a fresh ``status()``)
@@ -13,6 +13,10 @@ zenoh-events        publishes events from the runtime's listener and the network
 zenoh-status        publishes ``status`` at ``status_rate_hz``
 zenoh-telemetry     publishes telemetry every ``telemetry_batch_s`` (``telemetry_pub``)
 ==================  ============================================================================
+
+Under ``hydrotrack run`` this runs in the companion process, which shares no GIL with the tick;
+there every worker asks for SCHED_FIFO ``loop.helper_priority`` (``priority``, why:
+``workers.set_fifo``), and the ingress budget bounds what a flood can make them take.
 
 Calls into the runtime are only its thread-safe methods: ``submit_target`` (which may wait a few
 ms for the tick's answer, on our thread), ``command``, ``status``. The event listener only
@@ -69,8 +73,9 @@ class ZenohService:
     Open it after any fork (docs/architecture.md, "Forks and Zenoh sessions"). Usable as a context manager.
     """
 
-    def __init__(self, handle: RuntimeHandle, cfg, *, clock=time.monotonic) -> None:
+    def __init__(self, handle: RuntimeHandle, cfg, *, clock=time.monotonic, priority: int = 0) -> None:
         self.handle = handle
+        self.priority = priority  # > 0: SCHED_FIFO for every worker (the companion: workers.set_fifo)
         self.cfg = cfg
         self.zc = cfg.zenoh
         self.keys = KeySpace(getattr(handle, "machine", None) or cfg.machine)
@@ -110,7 +115,7 @@ class ZenohService:
         return self
 
     def _declare(self, s: zenoh.Session) -> None:
-        k, budget = self.keys, self.zc.ingress_budget_per_s
+        k, budget, prio = self.keys, self.zc.ingress_budget_per_s, self.priority
         self._events_pub = s.declare_publisher(k.events, encoding=JSON,
                                                congestion_control=zenoh.CongestionControl.BLOCK,
                                                priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
@@ -120,7 +125,7 @@ class ZenohService:
 
         def drain(name: str, entity, fn, finish=None) -> None:
             self._declared.append(entity)
-            self._workers.append(DrainWorker(name, entity.handler, fn, budget, finish))
+            self._workers.append(DrainWorker(name, entity.handler, fn, budget, finish, prio))
 
         ring = zenoh.handlers.RingChannel
         drain("zenoh-targets-put", s.declare_subscriber(k.targets, ring(_TARGETS_RING_CAPACITY)), self._on_target_put)
@@ -132,10 +137,12 @@ class ZenohService:
         drain("zenoh-schema-get", s.declare_queryable(k.telemetry_schema, ring(_RING_CAPACITY)),
               self._on_schema_query, _drop_query)
 
-        self._workers.append(QueueWorker("zenoh-events", self._events, self._publish_event))
-        self._workers.append(PeriodicWorker("zenoh-status", 1.0 / self.zc.status_rate_hz, self._publish_status))
+        self._workers.append(QueueWorker("zenoh-events", self._events, self._publish_event, prio))
+        self._workers.append(PeriodicWorker("zenoh-status", 1.0 / self.zc.status_rate_hz, self._publish_status,
+                                            priority=prio))
         self._telemetry = TelemetryPublisher(s, k, self.handle.telemetry, self.axes, self.zc.telemetry_json_rate_hz)
-        self._workers.append(PeriodicWorker("zenoh-telemetry", self.zc.telemetry_batch_s, self._telemetry.run_once))
+        self._workers.append(PeriodicWorker("zenoh-telemetry", self.zc.telemetry_batch_s, self._telemetry.run_once,
+                                            priority=prio))
         for w in self._workers:
             w.start()
         if not self._listening:

@@ -23,6 +23,7 @@ network costs it.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -35,10 +36,34 @@ log = get_logger("net")
 _WINDOW_S = 0.010
 
 
+def set_fifo(priority: int) -> int:
+    """SCHED_FIFO ``priority`` for the calling thread; the priority got, 0 if refused (no privilege).
+
+    Why the companion's network threads ask for it (``ZenohService(priority=...)``, the daemon's
+    ``loop.helper_priority``): at SCHED_OTHER on a busy machine the targets worker falls behind a
+    flood for tens of milliseconds at a time, its ring fills and every message then waits the
+    ring's whole length (256 at 10 000/s: 25 ms) or is dropped, good targets with the bad. At the
+    lowest FIFO priority it still yields to the loop (80) and to the emulator, and what it can take
+    from ordinary processes is bounded by the ingress budget (and by its period for a periodic
+    worker). The same reason as the daemon's helpers (``daemon/timing/rt.py``): a SCHED_OTHER
+    thread preempted while it holds the GIL stalls a FIFO one, so all of the service's threads ask.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return 0
+    return priority
+
+
 class Worker(threading.Thread):
-    def __init__(self, name: str) -> None:
+    """``priority`` > 0: the thread asks for SCHED_FIFO at that priority when it starts (best effort;
+    ``fifo`` in its stats says what it got). See ``set_fifo``."""
+
+    def __init__(self, name: str, priority: int = 0) -> None:
         super().__init__(name=name, daemon=True)
         self.stop_event = threading.Event()
+        self.priority = priority
+        self.fifo = 0  # the SCHED_FIFO priority the thread runs at; 0: SCHED_OTHER
         self.items = 0
         self.errors = 0
         self.cpu_s = 0.0
@@ -50,7 +75,13 @@ class Worker(threading.Thread):
 
     def stats(self) -> dict[str, Any]:
         return {"items": self.items, "errors": self.errors, "cpu_s": round(self.cpu_s, 6),
-                "throttled_s": round(self.throttled_s, 3)}
+                "throttled_s": round(self.throttled_s, 3), "fifo": self.fifo}
+
+    def _start_thread(self) -> None:
+        """First thing in ``run``: the priority, then the CPU clock."""
+        if self.priority > 0:
+            self.fifo = set_fifo(self.priority)
+        self._cpu0 = time.thread_time()
 
     def _guarded(self, fn: Callable[..., Any], *args: Any) -> None:
         try:
@@ -69,15 +100,15 @@ class DrainWorker(Worker):
     """
 
     def __init__(self, name: str, handler, fn: Callable[[Any], None], budget_per_s: int,
-                 finish: Callable[[Any], None] | None = None) -> None:
-        super().__init__(name)
+                 finish: Callable[[Any], None] | None = None, priority: int = 0) -> None:
+        super().__init__(name, priority)
         self.handler = handler
         self.fn = fn
         self.finish = finish
         self.per_window = max(1, int(budget_per_s * _WINDOW_S))
 
     def run(self) -> None:
-        self._cpu0 = time.thread_time()
+        self._start_thread()
         window_start = time.monotonic()
         in_window = 0
         recv, try_recv = self.handler.recv, self.handler.try_recv
@@ -117,14 +148,14 @@ class PeriodicWorker(Worker):
     """``fn()`` every ``period_s`` on absolute deadlines (a late run does not shift the next)."""
 
     def __init__(self, name: str, period_s: float, fn: Callable[[], None],
-                 on_stop: Callable[[], None] | None = None) -> None:
-        super().__init__(name)
+                 on_stop: Callable[[], None] | None = None, priority: int = 0) -> None:
+        super().__init__(name, priority)
         self.period_s = period_s
         self.fn = fn
         self.on_stop = on_stop
 
     def run(self) -> None:
-        self._cpu0 = time.thread_time()
+        self._start_thread()
         deadline = time.monotonic()
         while True:
             deadline += self.period_s
@@ -145,15 +176,15 @@ class PeriodicWorker(Worker):
 class QueueWorker(Worker):
     """Take items from a ``queue.Queue`` and ``fn(item)`` them in order, until stopped and drained."""
 
-    def __init__(self, name: str, q, fn: Callable[[Any], None]) -> None:
-        super().__init__(name)
+    def __init__(self, name: str, q, fn: Callable[[Any], None], priority: int = 0) -> None:
+        super().__init__(name, priority)
         self.q = q
         self.fn = fn
 
     def run(self) -> None:
         import queue
 
-        self._cpu0 = time.thread_time()
+        self._start_thread()
         while True:
             try:
                 item = self.q.get(timeout=0.1)

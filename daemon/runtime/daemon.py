@@ -299,6 +299,11 @@ class Daemon:
                                        # target-to-tick latency benchmark reads it): the planned
                                        # start, or later if the plan reached the tick late.
                                        "t_apply_mono_s": None if t0_ns is None else t0_ns * 1e-9 + pm.t_applied_s,
+                                       # ... and when its planning started (_apply_time_s): the
+                                       # network and the face before, planning and the tick after.
+                                       "t_plan_mono_s": None if t0_ns is None else (
+                                           t0_ns * 1e-9 + pm.t_apply_s
+                                           - self.cfg.loop.target_apply_margin_s * (2 ** attempt)),
                                        "late_ms": round((pm.t_applied_s - pm.t_apply_s) * 1e3, 3)}))
                 if was_moving:
                     self.outbox.put(Event("replanned", pm.t_apply_s, request.target_id))
