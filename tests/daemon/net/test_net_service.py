@@ -296,3 +296,30 @@ def test_listen_port_in_use_is_a_clear_error():
 
         with pytest.raises(NetError, match="cannot open the daemon Zenoh session"):
             ZenohService(FakeHandle(), cfg).start()
+
+
+def test_a_good_target_inside_a_flood_of_bad_ones_is_accepted_and_every_message_counted():
+    """Issue 13: the vision computer's targets must get through a 10 000/s flood of bad ones on the
+    same key. At the old ingress budget (200/s, ring of 32) the worker turned 2 % of the flood over
+    and the good target was dropped with the rest; at the default budget the worker turns over every
+    message, so each bad one is refused and counted and the good one reaches submit_target."""
+    h = FakeHandle()
+    cfg = make_cfg()  # the default budget
+    n_bad, rate_hz = 3000, 10_000.0
+    with ZenohService(h, cfg) as svc, client(cfg) as c:
+        pub = c.declare_publisher(svc.keys.targets)
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        for i in range(n_bad):
+            if i == n_bad // 2:
+                pub.put(b'{"id": "good", "x_m": 0.1, "y_m": 0.12}')
+            pub.put(b'{"id": "f%d", "x_m": NaN}' % i if i % 2 else b'{"id": "f%d", "z_m": 0.1}' % i)
+            if i % 10 == 9:  # paced like the flood: 10 per ms
+                time.sleep(max(0.0, t0 + (i + 1) / rate_hz - time.monotonic()))
+        counters = svc.intake.counters
+        assert wait_until(lambda: counters.received == n_bad + 1, 5.0), counters.as_dict()
+        assert [r.target_id for r in h.requests()] == ["good"]
+        assert counters.submitted == counters.accepted == 1
+        assert counters.rejected["non_finite"] == n_bad // 2 and counters.rejected["schema"] == n_bad // 2
+        w = next(w for w in svc._workers if w.name == "zenoh-targets-put")
+        assert w.items == n_bad + 1
