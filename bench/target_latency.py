@@ -152,3 +152,71 @@ def target_latency(opts: BenchOptions, rate_hz: float = 50.0, flood_hz: float = 
         print(f"loop: {out['overruns']} overruns in {out['ticks']} ticks, wake p99 {out['wake_p99_us']} us; "
               f"margin {out['target_apply_margin_ms']:.1f} ms; faults {out['faults']}", flush=True)
     return out
+
+
+@benchmark("intake-reject", default=False)
+def intake_reject(opts: BenchOptions, n: int = 20000) -> dict:
+    """``python -m bench intake-reject``: CPU per refused message, each kind of the flood's bad
+    targets, in-process: ``TargetIntake.handle`` alone, then the whole ``ZenohService._on_target_put``
+    on real Zenoh samples (the Zenoh API, the intake, the rate-limited rejection event)."""
+    import zenoh
+
+    from bench._net_peer import BAD_PAYLOADS
+    from daemon.config import parse_config
+    from daemon.demo.run import free_tcp_port
+    from daemon.net.service import ZenohService
+    from daemon.runtime.api import TargetResult
+    from daemon.runtime.targets import TargetIntake
+
+    cfg = parse_config({"zenoh": {"listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "multicast_scouting": False}})
+    out: dict = {"intake_us": {}}
+    intake = TargetIntake.from_config(cfg)
+    accept = lambda _r: TargetResult(True)  # noqa: E731 - never reached: every payload is bad
+    for p in BAD_PAYLOADS:
+        msgs = [p % i for i in range(n)]
+        t0 = time.thread_time()
+        for m in msgs:
+            intake.handle(len(m), lambda m=m: m, accept, 1)
+        out["intake_us"][p[:28].decode(errors="replace")] = round((time.thread_time() - t0) / n * 1e6, 2)
+
+    class _Quiet:  # the handle the service is built on; the benchmark never submits (every payload is bad)
+        machine, axes = cfg.machine, tuple(cfg.axes)
+
+        def __init__(self) -> None:
+            from daemon.runtime.telemetry import TelemetryRing
+
+            self.telemetry = TelemetryRing(self.axes, 64)
+
+        def submit_target(self, request):
+            raise AssertionError("a bad target reached submit_target")
+
+    from daemon.net.session import daemon_config, open_session
+
+    svc = ZenohService(_Quiet(), cfg)  # not started: its callback is driven here, on this thread
+    s = open_session(daemon_config(cfg.zenoh), "daemon")  # timestamping on, as the daemon's
+    try:
+        sub = s.declare_subscriber(svc.keys.targets, zenoh.handlers.RingChannel(n + 1))
+        pub = s.declare_publisher(svc.keys.targets)
+        for i in range(n):
+            pub.put(BAD_PAYLOADS[i % len(BAD_PAYLOADS)] % i)
+        time.sleep(0.5)
+        samples = []
+        while (x := sub.handler.try_recv()) is not None:
+            samples.append(x)
+        t0 = time.thread_time()
+        for smp in samples:
+            svc._on_target_put(smp)
+        out["on_target_put_us"] = round((time.thread_time() - t0) / max(len(samples), 1) * 1e6, 2)
+        out["samples"] = len(samples)
+        sub.undeclare()
+    finally:
+        s.close()
+    intake_us = out["intake_us"]
+    out["intake_mean_us"] = round(sum(intake_us.values()) / len(intake_us), 2)
+    if not opts.as_json:
+        for k, v in intake_us.items():
+            print(f"  intake {v:6.2f} us  {k}", flush=True)
+        print(f"refused message, CPU each: intake alone {out['intake_mean_us']} us (mean of the kinds), "
+              f"_on_target_put on Zenoh samples {out['on_target_put_us']} us ({out['samples']} samples, "
+              "the flood's mix)", flush=True)
+    return out
