@@ -59,9 +59,10 @@ from daemon.runtime.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBuck
 from daemon.runtime.telemetry import HEAD_PIN
 
 _RING_CAPACITY = 32          # messages a channel holds for its worker; older ones dropped inside Zenoh
-# The targets subscriber's ring: 25 ms of a 10 000/s flood, so a companion descheduled for a few ms
-# on a busy machine (its worker is SCHED_OTHER) loses nothing; its worker drains the backlog at
-# ~40 000/s, so a good target queued behind a full ring waits at most ~6 ms. Older are superseded.
+# The targets subscriber's ring: 25 ms of a 10 000/s flood, so a worker held up a few ms (the
+# machine's other FIFO work, a GIL holder) loses nothing; it drains a backlog at ~40 000/s, so a
+# good target queued behind a full ring waits ~6 ms at most; one queued behind a newer accepted
+# target is refused superseded. Bigger would only lengthen that wait (docs/zenoh.md).
 _TARGETS_RING_CAPACITY = 256
 _REJECT_EVENTS_HZ = 20.0     # network-side rejection events published at most this often (burst as many)
 JSON = zenoh.Encoding.APPLICATION_JSON
