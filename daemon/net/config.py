@@ -62,8 +62,8 @@ class ZenohConfig(_Strict):
                                   description="events waiting to be published; beyond it they are dropped and counted")
     # 1e5/s is past what a Python worker turns over; a bigger budget is no budget (flood protection off).
     # The default is twice the 10 000/s flood a good sender must get through: the workers run in the
-    # companion process (no GIL shared with the tick), ~25 us of its CPU per rejected message, so the
-    # budget caps one worker near half a core (docs/zenoh.md, "Ingress under a flood").
+    # companion process (no GIL shared with the tick), ~30 us of its CPU per rejected message, so the
+    # budget caps one worker at about 60 % of a core (docs/zenoh.md, "Ingress under a flood").
     ingress_budget_per_s: int = Field(
         20_000, ge=10, le=100_000,
         description="most messages per second one ingress worker (targets put, targets query, commands) turns "
