@@ -115,20 +115,14 @@ def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Even
         if cfg.zenoh.enabled:
             from daemon.net.service import ZenohService
             from daemon.net.session import NetError
-            from daemon.net.workers import set_fifo
 
-            # Zenoh's runtime threads are created with the session and inherit this thread's policy.
-            fifo = set_fifo(cfg.loop.helper_priority) if cfg.loop.helper_priority > 0 else 0
-            try:
+            try:  # its threads and Zenoh's at SCHED_FIFO helper_priority; this one stays ordinary
                 zsvc = ZenohService(handle, cfg, priority=cfg.loop.helper_priority).start()
             except NetError as err:
                 log.error("start-up failed: zenoh", error=str(err))
                 handle.notify("failed", error=f"zenoh: {err}")
                 return FAILED
-            finally:
-                if fifo:
-                    _ordinary_priority()  # this thread only heartbeats; the control socket's are ordinary
-            log.info("zenoh", fifo=fifo, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen),
+            log.info("zenoh", mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen),
                      connect=list(cfg.zenoh.connect), config_file=cfg.zenoh.config_file,
                      prefix=f"hydrotrack/{cfg.machine}")
         srv = ControlServer(sock_path, handle, cfg, log)

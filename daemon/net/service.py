@@ -15,8 +15,9 @@ zenoh-telemetry     publishes telemetry every ``telemetry_batch_s`` (``telemetry
 ==================  ============================================================================
 
 Under ``hydrotrack run`` this runs in the companion process, which shares no GIL with the tick;
-there every worker asks for SCHED_FIFO ``loop.helper_priority`` (``priority``, why:
-``workers.set_fifo``), and the ingress budget bounds what a flood can make them take.
+there every worker, and Zenoh's runtime threads, run SCHED_FIFO ``loop.helper_priority``
+(``priority``, why: ``workers.set_fifo``), and the ingress budget bounds what a flood can make the
+workers take; Zenoh's threads cost what the network's rate makes them.
 
 Calls into the runtime are only its thread-safe methods: ``submit_target`` (which may wait a few
 ms for the tick's answer, on our thread), ``command``, ``status``. The event listener only
@@ -53,7 +54,7 @@ from daemon.net.messages import dumps, event_json
 from daemon.net.session import daemon_config, open_session
 from daemon.net.telemetry_codec import schema as telemetry_schema
 from daemon.net.telemetry_pub import TelemetryPublisher
-from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, log
+from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, fifo_while, log
 from daemon.runtime.api import Event, RuntimeHandle
 from daemon.runtime.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBucket
 from daemon.runtime.telemetry import HEAD_PIN
@@ -105,12 +106,15 @@ class ZenohService:
     def start(self) -> ZenohService:
         if self.session is not None:
             raise RuntimeError("ZenohService already started")
-        s = self.session = open_session(daemon_config(self.zc), "daemon")
-        try:
-            self._declare(s)
-        except BaseException:
-            self.close()
-            raise
+        # Zenoh's runtime threads are created with the session and inherit the creating thread's
+        # policy: with ``priority`` they run SCHED_FIFO like the workers, the caller is restored.
+        with fifo_while(self.priority):
+            s = self.session = open_session(daemon_config(self.zc), "daemon")
+            try:
+                self._declare(s)
+            except BaseException:
+                self.close()
+                raise
         log.info("zenoh interface up", prefix=self.keys.prefix, zid=str(s.zid()),
                  listen=self.zc.listen if not self.zc.config_file else self.zc.config_file)
         return self

@@ -23,10 +23,11 @@ network costs it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from daemon.systemd.logging import get_logger
@@ -53,6 +54,29 @@ def set_fifo(priority: int) -> int:
     except (OSError, AttributeError):
         return 0
     return priority
+
+
+@contextlib.contextmanager
+def fifo_while(priority: int) -> Iterator[int]:
+    """The calling thread at SCHED_FIFO ``priority`` for the block (threads it starts meanwhile
+    inherit it), then back to what it was; yields the priority got (0: not asked or refused)."""
+    if priority <= 0:
+        yield 0
+        return
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (OSError, AttributeError):
+        yield 0
+        return
+    got = set_fifo(priority)
+    try:
+        yield got
+    finally:
+        if got:
+            try:
+                os.sched_setscheduler(0, policy, param)  # lowering is always permitted
+            except OSError:
+                pass
 
 
 class Worker(threading.Thread):

@@ -302,11 +302,13 @@ def test_a_good_target_inside_a_flood_of_bad_ones_is_accepted_and_every_message_
     """Issue 13: the vision computer's targets must get through a 10 000/s flood of bad ones on the
     same key. At the old ingress budget (200/s, ring of 32) the worker turned 2 % of the flood over
     and the good target was dropped with the rest; at the default budget the worker turns over every
-    message, so each bad one is refused and counted and the good one reaches submit_target."""
+    message, so each bad one is refused and counted and the good one reaches submit_target.
+    At SCHED_FIFO 1 as in the companion (``priority``): at SCHED_OTHER, on a loaded machine, the
+    worker falls behind for longer than its ring holds and drops messages (2336 of 3001 once)."""
     h = FakeHandle()
     cfg = make_cfg()  # the default budget
     n_bad, rate_hz = 3000, 10_000.0
-    with ZenohService(h, cfg) as svc, client(cfg) as c:
+    with ZenohService(h, cfg, priority=1) as svc, client(cfg) as c:
         pub = c.declare_publisher(svc.keys.targets)
         time.sleep(0.3)
         t0 = time.monotonic()
