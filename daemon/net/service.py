@@ -4,7 +4,7 @@ commands as queryables, a liveliness token. Built against ``daemon.runtime.api.R
 Threads (all ordinary Python threads; the tick never calls Zenoh and never waits on these):
 
 ==================  ============================================================================
-zenoh-targets-put   drains the targets subscriber (RingChannel), budgeted (``workers``)
+zenoh-targets-put   drains the targets subscriber (RingChannel, 256), budgeted (``workers``)
 zenoh-targets-get   drains the targets queryable, replies with the answer
 zenoh-cmd           drains the ``cmd/*`` queryable
 zenoh-status-get    drains the ``status`` queryable (a fresh ``status()``)
@@ -13,6 +13,11 @@ zenoh-events        publishes events from the runtime's listener and the network
 zenoh-status        publishes ``status`` at ``status_rate_hz``
 zenoh-telemetry     publishes telemetry every ``telemetry_batch_s`` (``telemetry_pub``)
 ==================  ============================================================================
+
+Under ``hydrotrack run`` this runs in the companion process, which shares no GIL with the tick;
+there every worker, and Zenoh's runtime threads, run SCHED_FIFO ``loop.helper_priority``
+(``priority``, why: ``workers.set_fifo``), and the ingress budget bounds what a flood can make the
+workers take; Zenoh's threads cost what the network's rate makes them.
 
 Calls into the runtime are only its thread-safe methods: ``submit_target`` (which may wait a few
 ms for the tick's answer, on our thread), ``command``, ``status``. The event listener only
@@ -49,12 +54,17 @@ from daemon.net.messages import dumps, event_json
 from daemon.net.session import daemon_config, open_session
 from daemon.net.telemetry_codec import schema as telemetry_schema
 from daemon.net.telemetry_pub import TelemetryPublisher
-from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, log
+from daemon.net.workers import DrainWorker, PeriodicWorker, QueueWorker, fifo_while, log
 from daemon.runtime.api import Event, RuntimeHandle
 from daemon.runtime.targets import SCHEMA, TargetAnswer, TargetIntake, TokenBucket
 from daemon.runtime.telemetry import HEAD_PIN
 
 _RING_CAPACITY = 32          # messages a channel holds for its worker; older ones dropped inside Zenoh
+# The targets subscriber's ring: 25 ms of a 10 000/s flood, so a worker held up a few ms (the
+# machine's other FIFO work, a GIL holder) loses nothing; it drains a backlog at ~40 000/s, so a
+# good target queued behind a full ring waits ~6 ms at most; one queued behind a newer accepted
+# target is refused superseded. Bigger would only lengthen that wait (docs/zenoh.md).
+_TARGETS_RING_CAPACITY = 256
 _REJECT_EVENTS_HZ = 20.0     # network-side rejection events published at most this often (burst as many)
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -65,8 +75,9 @@ class ZenohService:
     Open it after any fork (docs/architecture.md, "Forks and Zenoh sessions"). Usable as a context manager.
     """
 
-    def __init__(self, handle: RuntimeHandle, cfg, *, clock=time.monotonic) -> None:
+    def __init__(self, handle: RuntimeHandle, cfg, *, clock=time.monotonic, priority: int = 0) -> None:
         self.handle = handle
+        self.priority = priority  # > 0: SCHED_FIFO for every worker (the companion: workers.set_fifo)
         self.cfg = cfg
         self.zc = cfg.zenoh
         self.keys = KeySpace(getattr(handle, "machine", None) or cfg.machine)
@@ -95,18 +106,21 @@ class ZenohService:
     def start(self) -> ZenohService:
         if self.session is not None:
             raise RuntimeError("ZenohService already started")
-        s = self.session = open_session(daemon_config(self.zc), "daemon")
-        try:
-            self._declare(s)
-        except BaseException:
-            self.close()
-            raise
+        # Zenoh's runtime threads are created with the session and inherit the creating thread's
+        # policy: with ``priority`` they run SCHED_FIFO like the workers, the caller is restored.
+        with fifo_while(self.priority):
+            s = self.session = open_session(daemon_config(self.zc), "daemon")
+            try:
+                self._declare(s)
+            except BaseException:
+                self.close()
+                raise
         log.info("zenoh interface up", prefix=self.keys.prefix, zid=str(s.zid()),
                  listen=self.zc.listen if not self.zc.config_file else self.zc.config_file)
         return self
 
     def _declare(self, s: zenoh.Session) -> None:
-        k, budget = self.keys, self.zc.ingress_budget_per_s
+        k, budget, prio = self.keys, self.zc.ingress_budget_per_s, self.priority
         self._events_pub = s.declare_publisher(k.events, encoding=JSON,
                                                congestion_control=zenoh.CongestionControl.BLOCK,
                                                priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
@@ -116,10 +130,10 @@ class ZenohService:
 
         def drain(name: str, entity, fn, finish=None) -> None:
             self._declared.append(entity)
-            self._workers.append(DrainWorker(name, entity.handler, fn, budget, finish))
+            self._workers.append(DrainWorker(name, entity.handler, fn, budget, finish, prio))
 
         ring = zenoh.handlers.RingChannel
-        drain("zenoh-targets-put", s.declare_subscriber(k.targets, ring(_RING_CAPACITY)), self._on_target_put)
+        drain("zenoh-targets-put", s.declare_subscriber(k.targets, ring(_TARGETS_RING_CAPACITY)), self._on_target_put)
         drain("zenoh-targets-get", s.declare_queryable(k.targets, ring(_RING_CAPACITY)), self._on_target_query,
               _drop_query)
         drain("zenoh-cmd", s.declare_queryable(k.cmd_all, ring(_RING_CAPACITY)), self._on_command, _drop_query)
@@ -128,10 +142,12 @@ class ZenohService:
         drain("zenoh-schema-get", s.declare_queryable(k.telemetry_schema, ring(_RING_CAPACITY)),
               self._on_schema_query, _drop_query)
 
-        self._workers.append(QueueWorker("zenoh-events", self._events, self._publish_event))
-        self._workers.append(PeriodicWorker("zenoh-status", 1.0 / self.zc.status_rate_hz, self._publish_status))
+        self._workers.append(QueueWorker("zenoh-events", self._events, self._publish_event, prio))
+        self._workers.append(PeriodicWorker("zenoh-status", 1.0 / self.zc.status_rate_hz, self._publish_status,
+                                            priority=prio))
         self._telemetry = TelemetryPublisher(s, k, self.handle.telemetry, self.axes, self.zc.telemetry_json_rate_hz)
-        self._workers.append(PeriodicWorker("zenoh-telemetry", self.zc.telemetry_batch_s, self._telemetry.run_once))
+        self._workers.append(PeriodicWorker("zenoh-telemetry", self.zc.telemetry_batch_s, self._telemetry.run_once,
+                                            priority=prio))
         for w in self._workers:
             w.start()
         if not self._listening:
