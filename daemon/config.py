@@ -177,6 +177,19 @@ class Controller(_Strict):
     rest_deadzone_m: float = Field(
         0.0, ge=0, le=0.01, description="desired_velocity mode: at rest, i_th on sgn(x_d - x) beyond this error "
                                         "(ramped in over as much again); 0: off")
+    # The breakaway ramp (daemon/control/stick_recovery.py): at rest, stuck beyond breakaway_engage_m, an
+    # extra current on the error's sign grows at this rate until the rod moves; bled off once it moves or
+    # is inside breakaway_engage_m. The total never passes 0.9 of safety.motion_current_mA.
+    breakaway_ramp_mA_per_s: float = Field(
+        0.0, ge=0, le=1000.0, description="growth of the breakaway ramp while stuck short at rest; 0: off")
+    breakaway_max_mA: float = Field(2.5, ge=0, le=1000.0, description="largest extra current of the breakaway ramp")
+    breakaway_engage_m: float = Field(
+        7.5e-5, gt=0, le=0.01, description="the breakaway ramp acts only beyond this error (inside the "
+                                           "in-position tolerance)")
+    breakaway_still_m_per_s: float = Field(
+        2.0e-3, gt=0, le=1.0, description="the rod counts as stuck below this observed speed")
+    breakaway_bleed_s: float = Field(
+        0.01, gt=0, le=1.0, description="time constant of the breakaway ramp's bleed-off once the rod moves")
     deadband_correction: Literal["error", "desired_velocity"] = Field(
         "error", description="i_c of eq. 34 on sgn(x_d - x) (the paper's), or i_th on sgn(v_d) while "
                              "|v_d| < design.threshold_velocity_m_per_s (daemon/control/controllers.py)")
@@ -312,6 +325,11 @@ class AxisConfig(_Strict):
                            f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): "
                            "i_th is the valve's quasi-static threshold (paper: ~7 % of rated), more is a relay, "
                            "not a correction"))
+        c = self.controller
+        if c.breakaway_ramp_mA_per_s > 0.0 and c.breakaway_max_mA >= 0.5 * self.valve.rated_current_mA:
+            errors.append(("controller.breakaway_max_mA",
+                           f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): "
+                           "the ramp overcomes static friction, more is no correction"))
         if self.design.design_move_m >= stroke:
             errors.append(("design.design_move_m", f"must be shorter than the stroke ({stroke:g} m)"))
         # Beyond the rated current the controller never commands: the motion check would be off.
@@ -573,6 +591,11 @@ class DaemonConfig(_Strict):
                 errors.append(("targets.in_position_tolerance_m",
                                f"must be below axes.{name}.safety.following_error_m ({sf.following_error_m:g} m): "
                                "an axis outside the following-error window is not in position"))
+            c, tol = ax.controller, self.targets.in_position_tolerance_m
+            if c.breakaway_ramp_mA_per_s > 0.0 and c.breakaway_engage_m >= tol:
+                errors.append((f"{base}.controller.breakaway_engage_m",
+                               f"must be below targets.in_position_tolerance_m ({tol:g} m): the ramp must land "
+                               "the rod inside the tolerance, not at its edge"))
         _cross(errors)
         return self
 

@@ -11,14 +11,22 @@ from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
 from daemon.control.observer import CombinedObserver
+from daemon.control.stick_recovery import StickRecovery
 from daemon.control.trajectory import MoveLimits, Trajectory, plan_move, plan_stop
 from hal import SensorSample
+
+
+def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
+    """The breakaway ramp the config asks for (``[controller]`` ``breakaway_*``; off at rate 0)."""
+    c = cfg.controller
+    return StickRecovery(c.breakaway_ramp_mA_per_s * 1e-3, c.breakaway_max_mA * 1e-3, c.breakaway_engage_m,
+                         c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A)
 
 
 class AxisControl:
     __slots__ = ("name", "cfg", "head_area_m2", "rod_area_m2", "limits", "observer", "trajectory",
                  "controller", "gains", "t_s", "position_m", "error_m", "current_A", "force_N", "started",
-                 "open_loop")
+                 "open_loop", "stick", "period_s")
 
     def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
                  kind: ControllerKind | None = None) -> None:
@@ -33,6 +41,8 @@ class AxisControl:
         kind = kind or cfg.controller.kind
         self.gains = {k: control_gains(cfg, k, sample_period_s) for k in ControllerKind}
         self.controller = TrackingController(self.gains[kind])
+        self.stick = stick_recovery(cfg, self.gains[kind].rest_current_cap_A)
+        self.period_s = sample_period_s
         self.t_s = 0.0
         self.position_m = 0.0
         self.error_m = 0.0
@@ -49,13 +59,16 @@ class AxisControl:
         return self.controller.gains.kind
 
     def select(self, kind: ControllerKind) -> None:
-        """Switch control law. Bumpless enough: neither law has an integrator to wind up."""
+        """Switch control law. Bumpless enough: neither law has an integrator to wind up (the breakaway
+        ramp, bounded and active only at rest, starts again from nothing)."""
         self.controller.gains = self.gains[kind]
+        self.stick.reset()
 
     def set_gains(self, gains: ControlGains) -> None:
         """Run explicit gains (gain search, commissioning)."""
         self.gains[gains.kind] = gains
         self.controller.gains = gains
+        self.stick.reset()
 
     def start(self, sample: SensorSample, t_s: float) -> None:
         """Initialise the observer on a valid sample and hold where the axis is."""
@@ -64,6 +77,7 @@ class AxisControl:
         self.trajectory.evaluate(t_s)
         self.position_m = sample.position_m
         self.t_s = t_s
+        self.stick.reset()
         self.started = True
 
     def plan(self, target_m: float, t_s: float, duration_s: float | None = None,
@@ -81,11 +95,13 @@ class AxisControl:
     def follow(self, trajectory: Trajectory) -> None:
         """Switch the reference (a single reference swap: the tick sees the old or the new one)."""
         self.trajectory = trajectory
+        self.stick.reset()  # every new target starts without a breakaway ramp
 
     def move_to(self, target_m: float, t_s: float, duration_s: float | None = None) -> Trajectory:
         """Plan and start; a rejected target raises and leaves the running move untouched."""
         new = self.plan(target_m, t_s, duration_s)
         self.trajectory = new
+        self.stick.reset()
         return new
 
     def hold(self, t_s: float) -> None:
@@ -127,12 +143,15 @@ class AxisControl:
             i = src.current_at(t_s)
             lim = self.controller.gains.current_limit_A
             self.error_m = 0.0
+            self.stick.reset()
             self.current_A = lim if i > lim else -lim if i < -lim else i
             return self.current_A
         traj = self.trajectory
         traj.evaluate(t_s)
         self.error_m = traj.position_m - x
-        self.current_A = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
-                                                 x, obs.velocity_m_per_s, obs.accel_m_per_s2,
-                                                 obs.coulomb_param_N)
+        i = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
+                                    x, obs.velocity_m_per_s, obs.accel_m_per_s2, obs.coulomb_param_N)
+        # A rod stuck short of the target by static friction: the breakaway ramp (stick_recovery).
+        self.current_A = self.stick.apply(i, self.error_m, t_s >= traj.t_end_s, obs.velocity_m_per_s,
+                                          self.period_s)
         return self.current_A
