@@ -47,7 +47,7 @@ def _run(cfg, variant, workdir: Path) -> dict:
     starts.append(t_s)
     path = workdir / f"{variant.name}.toml"
     path.write_text(text)
-    backend = hal.create("embedded", list(cfg.axes), {"plant_set": list(variant.plant_set)}, cfg.sample_period_s)
+    backend = hal.open_backend("embedded", list(cfg.axes), {"plant_set": list(variant.plant_set)}, cfg.sample_period_s)
     d = Daemon(cfg, backend)
     d.open()
     runner = ScriptRunner(load_script(path), d, get_logger("bench"))
