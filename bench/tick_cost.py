@@ -13,8 +13,9 @@
   ``loop-emulator``'s compute time is what it pays there.
 * ``gil``: in how many of 200 ticks a thread that waits for the GIL got it inside the tick
   (``tick_gil_handoffs``), through ``TickSocket`` and through the socket methods.
-* ``allocation``: ``tick_allocations`` over 10 000 ticks (net blocks left allocated, per tick; the
-  transient high-water mark of one tick; objects left in reference cycles) and ``tick_exceptions``
+* ``allocation``: ``tick_allocations`` over 10 000 ticks (net blocks left allocated by the tick's
+  code and by all code, exact: see its docstring; the transient high-water mark of one tick;
+  objects left in reference cycles) and ``tick_exceptions``
   over 1000 ticks, every fourth without a frame.
 """
 
@@ -176,11 +177,12 @@ def run() -> dict:
         rig.move([0.18, 0.12], duration_s=8.0)
         out["sections"] = _sections(rig)
         alloc = tick_allocations(rig, 10_000)
-        rig.move([0.15, 0.15])
+        rig.move([0.16, 0.14])
         exc = tick_exceptions(rig, 1000, no_frame_every=4)
         out["allocation"] = {"ticks": alloc["ticks"], "net_blocks": alloc["net_blocks"],
+                             "total_blocks": alloc["total_blocks"],
                              "blocks_per_tick": alloc["net_blocks"] / alloc["ticks"],
-                             "largest_line_growth": alloc["growth"][:3], "unreachable": alloc["unreachable"],
+                             "lines_moved": alloc["moved"][:3], "unreachable": alloc["unreachable"],
                              "transient_peak_bytes": alloc["peak_bytes"], "exceptions_in_1000_ticks": len(exc),
                              "faults": rig.faults()}
         out["gil_handoffs_in_200_ticks"] = {"tick_socket": tick_gil_handoffs(rig, 200)}
@@ -206,12 +208,13 @@ def format_report(r: dict) -> str:
     lines.append(f"ticks in which a thread waiting for the GIL got it (of 200): TickSocket {g['tick_socket']}, "
                  f"socket methods {g['socket_methods']}")
     a = r["allocation"]
-    lines.append(f"allocation over {a['ticks']} ticks: net {a['net_blocks']} blocks ({a['blocks_per_tick']:.4f} per "
-                 f"tick), cycles {a['unreachable']}, one tick's transient peak {a['transient_peak_bytes']} B; "
+    lines.append(f"allocation over {a['ticks']} ticks: net {a['net_blocks']} blocks by daemon/ and hal/ "
+                 f"({a['total_blocks']} by all code; {a['blocks_per_tick']:.4f} per tick), cycles {a['unreachable']}, "
+                 f"one tick's transient peak {a['transient_peak_bytes']} B; "
                  f"exceptions in 1000 ticks (every 4th without a frame): {a['exceptions_in_1000_ticks']}")
-    if a["largest_line_growth"]:
-        lines.append("  largest growth by line: " + ", ".join(f"{w.rsplit('/', 1)[-1]} +{n}"
-                                                              for w, n, _ in a["largest_line_growth"]))
+    if a["lines_moved"]:
+        lines.append("  blocks moved between lines (free lists; no net): "
+                     + ", ".join(f"{w.rsplit('/', 1)[-1]} {n:+d}" for w, n, _ in a["lines_moved"]))
     return "\n".join(lines)
 
 

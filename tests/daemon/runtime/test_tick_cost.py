@@ -17,13 +17,6 @@ from bench._tick_rig import TickRig, tick_allocations, tick_exceptions, tick_gil
 pytestmark = pytest.mark.timeout(120)
 
 TICKS = 10_000
-# A tick that allocates something it keeps shows as one block per tick: TICKS blocks on its line.
-# What a tick replaces (a float attribute: the new value may come from another line than the old
-# one, or be a constant) moves a 24-byte block from line to line and nets to nothing; measured: at
-# most 2 blocks on a line and +3..+8 in all over 10 000 ticks. One block per thousand ticks on a
-# line, or one per two hundred in all, is growth.
-LINE_GROWTH_BLOCKS = TICKS // 1000
-NET_GROWTH_BLOCKS = TICKS // 200
 
 
 # Both receive/send paths of the emulator backend: TickSocket (the default) and the socket methods.
@@ -35,17 +28,66 @@ def rig(request):
         yield r
 
 
-def test_ten_thousand_ticks_leave_nothing_allocated_and_no_cycle(rig):
-    # An 8 s move that starts before the 2 s warm-up: 6 s of the run moving, 4 s holding.
-    rig.move([0.18, 0.12], duration_s=8.0)
-    r = tick_allocations(rig, TICKS, warmup=2_000)
+def _blocks_report(r: dict) -> str:
+    return (f"{TICKS} ticks left {r['net_blocks']} blocks allocated by daemon/ and hal/ ({r['total_blocks']} "
+            "by all code); lines whose count changed:\n  "
+            + "\n  ".join(f"{w}: {b:+d} blocks ({s:+d} B)" for w, b, s in r["moved"][:12]))
+
+
+def _assert_nothing_kept(r: dict) -> None:
     assert r["faults"] == [0, 0], "the rig's axes faulted: the run is no steady tick"
-    grown = [f"{where}: +{blocks} blocks (+{size} B)" for where, blocks, size in r["growth"]
-             if blocks >= LINE_GROWTH_BLOCKS]
-    assert not grown and r["net_blocks"] < NET_GROWTH_BLOCKS, (
-        f"{TICKS} ticks left {r['net_blocks']} blocks allocated; lines that hold more than before:\n  "
-        + "\n  ".join(grown or [f"{w}: +{b} blocks (+{s} B)" for w, b, s in r["growth"][:10]]))
+    # Exactly zero: a tick that keeps one object in ten thousand ticks fails here (the harness
+    # makes the count exact while holding: bench/_tick_rig.py tick_allocations).
+    assert r["net_blocks"] == 0 and r["total_blocks"] == 0, _blocks_report(r)
     assert r["unreachable"] == 0, f"{TICKS} ticks made {r['unreachable']} objects in reference cycles"
+
+
+def test_ten_thousand_holding_ticks_leave_nothing_allocated_and_no_cycle(rig):
+    _assert_nothing_kept(tick_allocations(rig, TICKS, move=False))
+
+
+def test_the_loop_threads_run_leaves_nothing_allocated():
+    # ControlLoop.run with the daemon's RealTimeClock (wait_next, the histograms, end_compute, the
+    # overrun streak), on the rig's simulated time base: the loop thread's whole path.
+    with TickRig(realtime=True) as rig:
+        rig.enable()
+        _assert_nothing_kept(tick_allocations(rig, TICKS, move=False))
+        assert rig.clock.overruns == 0
+
+
+# Moving, a value may end in a fresh float where it began in a shared one (tick_allocations): a
+# handful of 24-byte blocks either way, never one per thousand ticks, which a leak would be.
+MOVING_SLACK_BLOCKS = 4
+
+
+def test_ten_thousand_ticks_with_moves_keep_no_more_than_a_state_holds(rig):
+    r = tick_allocations(rig, TICKS, move=True)
+    assert r["faults"] == [0, 0], "the rig's axes faulted: the run is no steady tick"
+    assert abs(r["total_blocks"]) <= MOVING_SLACK_BLOCKS, _blocks_report(r)
+    assert all(size == 24 * blocks for _, blocks, size in r["moved"] if "/daemon/" in _ or "/hal/" in _), (
+        "blocks other than floats moved: " + _blocks_report(r))
+    assert r["unreachable"] == 0, f"{TICKS} ticks made {r['unreachable']} objects in reference cycles"
+
+
+def test_the_harness_sees_one_block_kept_in_a_thousand_ticks(monkeypatch):
+    # The measurement itself: a tick that keeps one small object every thousandth tick (a list
+    # that grows, what a leak in the tick looks like) must read as 10 blocks, not as noise.
+    from daemon.runtime import loop as loop_module
+
+    kept: list = []
+    real_record = loop_module.ControlLoop._record
+
+    def leaky_record(self, t_s):
+        real_record(self, t_s)
+        if self.tick_count % 1000 == 0:
+            kept.append((self.tick_count, t_s))
+
+    with TickRig() as rig:
+        rig.enable()
+        monkeypatch.setattr(loop_module.ControlLoop, "_record", leaky_record)
+        r = tick_allocations(rig, TICKS, move=False)
+    # A 2-tuple and the float in it per thousand ticks: 20 blocks, the list's growth on top.
+    assert r["net_blocks"] >= 2 * TICKS // 1000, _blocks_report(r)
 
 
 def test_a_tick_raises_no_exception_with_a_frame_or_without(rig):
