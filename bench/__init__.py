@@ -19,10 +19,21 @@ DEFAULTS: list[str] = []
 @dataclass(frozen=True, slots=True)
 class BenchOptions:
     seconds: float = 20.0  # wall time budget of one benchmark
-    busy_wait_s: float = 0.0
+    busy_wait_s: float | None = None  # the loop clock's busy-wait tail; None: the service's (``busy_wait()``)
     as_json: bool = False
     placement: bool = True  # pin the loop and the emulator apart where there are CPUs for it (bench/daemon.py)
-    tick_socket: bool = True  # the emulator backend's tick I/O through TickSocket (hal/backends/tick_socket.py)
+    # The emulator backend's tick I/O through TickSocket (hal/backends/tick_socket.py) or the socket
+    # methods; None: the backend's default (``EmulatorBackend.use_tick_socket``), what the service runs.
+    tick_socket: bool | None = None
+
+    def busy_wait(self) -> float:
+        """The busy-wait tail to run with: the one asked for, else the service's own (the
+        configuration's ``loop.busy_wait_s``): the benchmarks measure what the service runs."""
+        if self.busy_wait_s is not None:
+            return self.busy_wait_s
+        from daemon.config import load_config
+
+        return load_config(None, []).loop.busy_wait_s
 
 
 def benchmark(name: str, default: bool = True):
@@ -44,7 +55,7 @@ def latency(opts: BenchOptions) -> dict:
     from daemon.timing.rt import setup_realtime
 
     rt = setup_realtime()
-    result = compare_with_cyclictest(opts.seconds, 0.001, busy_wait_s=opts.busy_wait_s)
+    result = compare_with_cyclictest(opts.seconds, 0.001, busy_wait_s=opts.busy_wait())
     result["rt"] = rt.as_dict()
     if not opts.as_json:
         print(format_report(result), flush=True)

@@ -40,34 +40,41 @@ def ensure_cyclictest() -> None:
               file=sys.stderr)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> tuple[list[str], BenchOptions]:
+    """The benchmarks to run and their options (``argparse`` exits on a bad command line)."""
     _load_all()
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     p.add_argument("names", nargs="*", metavar="name",
                    help=f"benchmarks to run (default: {', '.join(DEFAULTS)}; by name only: "
                         f"{', '.join(n for n in BENCHMARKS if n not in DEFAULTS)})")
     p.add_argument("--seconds", type=float, default=20.0, help="wall time of each benchmark (default 20)")
-    p.add_argument("--busy-wait-us", type=float, default=0.0, help="busy-wait tail of the loop clock")
+    p.add_argument("--busy-wait-us", type=float, default=None,
+                   help="busy-wait tail of the loop clock (default: the service's, loop.busy_wait_s)")
     p.add_argument("--json", action="store_true", help="print one JSON object {name: figures}")
     p.add_argument("--no-placement", dest="placement", action="store_false",
                    help="loop-emulator: leave the loop, the emulator and cyclictest unpinned")
-    p.add_argument("--socket-methods", dest="tick_socket", action="store_false",
+    p.add_argument("--socket-methods", dest="tick_socket", action="store_const", const=False, default=None,
                    help="loop-emulator: the emulator backend's tick I/O through the socket methods, not TickSocket")
     args = p.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHMARKS]
     if unknown:
         p.error(f"unknown benchmark(s) {', '.join(unknown)}; known: {', '.join(BENCHMARKS)}")
-    names = args.names or list(DEFAULTS)
+    busy_wait_s = None if args.busy_wait_us is None else args.busy_wait_us * 1e-6
+    return args.names or list(DEFAULTS), BenchOptions(seconds=args.seconds, busy_wait_s=busy_wait_s,
+                                                      as_json=args.json, placement=args.placement,
+                                                      tick_socket=args.tick_socket)
+
+
+def main(argv: list[str] | None = None) -> int:
+    names, opts = parse_args(argv)
     if {"latency", "loop-idle", "loop-emulator"} & set(names):
         ensure_cyclictest()
-    opts = BenchOptions(seconds=args.seconds, busy_wait_s=args.busy_wait_us * 1e-6, as_json=args.json,
-                        placement=args.placement, tick_socket=args.tick_socket)
     results = {}
     for name in names:
-        if not args.json:
+        if not opts.as_json:
             print(f"== {name}", flush=True)
         results[name] = BENCHMARKS[name](opts)
-    if args.json:
+    if opts.as_json:
         print(json.dumps(results, indent=2))
     return 0
 

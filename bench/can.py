@@ -86,7 +86,7 @@ def can_tick(opts: BenchOptions) -> dict:
             io[0] += perf() - t0
 
     b.read, b.write = timed_read, timed_write
-    clock = RealTimeClock(cfg.sample_period_s, busy_wait_s=opts.busy_wait_s)
+    clock = RealTimeClock(cfg.sample_period_s, busy_wait_s=opts.busy_wait())
     loop = ControlLoop(cfg, b, clock, kind=ControllerKind.AFC)
     n = int(seconds / cfg.sample_period_s)
     io_ns = np.zeros(n, dtype=np.int64)

@@ -11,7 +11,11 @@
   others, and cyclictest runs on the loop's CPU (``-a``); ``--no-placement`` leaves every thread
   where the scheduler puts it (the figures before issue 13). Ends with the issue's goals. On the
   shared 2-CPU VM the emulator, pinned alone to CPU 0, was starved into ``sensor_stale`` in 3 of 6
-  placed runs (docs/realtime.md, figures): a fault in a slice is printed, not hidden.
+  placed runs (docs/realtime.md, figures): a fault in a slice is printed, not hidden. The
+  comparison and the goals take each slice's steady part, from a fifth of the slice (both axes
+  enabled and holding) to its end; the whole slices, start-up ticks included (the first ticks after
+  ``open()``, INIT, the enable), are printed beside them, and the garbage collections of the run.
+  The busy-wait tail and the tick I/O path are the service's unless asked otherwise.
 * ``soak`` (by name only, ``--seconds 600``): daemon and emulator as processes, a move every
   second, RSS at start and end, faults, lost samples.
 """
@@ -45,7 +49,7 @@ def loop_idle(opts: BenchOptions) -> dict:
     with TickRig() as rig:
         rig.enable()
         rt = setup_realtime()
-        result = compare_with_cyclictest(opts.seconds, rig.cfg.sample_period_s, busy_wait_s=opts.busy_wait_s,
+        result = compare_with_cyclictest(opts.seconds, rig.cfg.sample_period_s, busy_wait_s=opts.busy_wait(),
                                          compute=lambda _t_s: rig.step())
     result["rt"] = rt.as_dict()
     return _report(result, opts, "the service's two-axis tick (ControlLoop.tick) as the compute, machine idle")
@@ -88,23 +92,32 @@ def _format_goals(g: dict) -> str:
 @benchmark("loop-emulator")
 def loop_emulator(opts: BenchOptions) -> dict:
     import os
+    from types import SimpleNamespace
 
     from daemon.config import load_config
     from daemon.runtime.daemon import Daemon
+    from daemon.runtime.supervisor import PERIOD_S as SUPERVISOR_PERIOD_S
+    from daemon.timing.gcwatch import GcWatch
+    from daemon.timing.histogram import LatencyHistogram
     from daemon.timing.latency_check import compare_with_cyclictest
     from daemon.timing.rt import setup_helper_threads
     from hal.backends.emulator import EmulatorBackend
     from plant_emulator.process import emulator_process
 
-    EmulatorBackend.use_tick_socket = opts.tick_socket  # this process's backends only
+    if opts.tick_socket is not None:
+        EmulatorBackend.use_tick_socket = opts.tick_socket  # this process's backends only
+    busy_wait_s = opts.busy_wait()
     setup_helper_threads(1)  # as `hydrotrack run` does for its own helper threads
     place = placement(set(os.sched_getaffinity(0))) if opts.placement else None
     loop_cpu, others = place if place is not None else (None, None)
     rt_reports: list = []
     blocks = {"blocks": 0, "ticks": 0}
+    # The whole slices' histograms (start-up included: the first ticks after open, INIT, the
+    # enable), beside the steady part each slice hands to the comparison.
+    whole = {"wake": LatencyHistogram(), "compute": LatencyHistogram(), "overruns": 0, "faulted_slices": 0}
     with emulator_process(["x", "y"], seed=1, lockstep=False, watchdog_ms=20.0, cpus=others) as emu:
         def run_slice(slice_s: float):
-            sets = ["hal.backend=emulator", f"hal.options.port={emu.port}", f"loop.busy_wait_s={opts.busy_wait_s}"]
+            sets = ["hal.backend=emulator", f"hal.options.port={emu.port}", f"loop.busy_wait_s={busy_wait_s}"]
             if loop_cpu is not None:
                 sets.append(f"loop.cpus=[{loop_cpu}]")
             cfg = load_config(None, sets)
@@ -117,28 +130,48 @@ def loop_emulator(opts: BenchOptions) -> dict:
                 while d.loop.t_s < 0.05 and time.monotonic() < t_end:
                     time.sleep(0.005)
                 d.command("enable")
-                # Blocks the process holds, over the middle of the slice: the loop thread is the only
-                # one that runs (this thread sleeps, the emulator is another process).
+                # The steady part, from a fifth of the slice (both axes enabled and holding) to its
+                # end; blocks the process holds over its middle: the loop thread is the only one
+                # that runs (this thread sleeps, the emulator is another process).
                 while d.loop.t_s < 0.2 * slice_s and time.monotonic() < t_end:
                     time.sleep(0.005)
+                clock = d.loop.clock
+                w0, c0 = clock.wake_latency.bins_copy(), clock.compute_time.bins_copy()
+                o0, s0 = clock.overruns, clock.skipped_deadlines
                 b0, k0 = sys.getallocatedblocks(), d.loop.tick_count
                 while d.loop.t_s < 0.8 * slice_s and time.monotonic() < t_end:
-                    time.sleep(0.005)
+                    time.sleep(SUPERVISOR_PERIOD_S)  # the service's main thread wakes as often
                 b1, k1 = sys.getallocatedblocks(), d.loop.tick_count
                 blocks["blocks"] += b1 - b0
                 blocks["ticks"] += k1 - k0
                 d._thread.join(slice_s + 5.0)
                 faults = d.active_faults()
                 if faults:
+                    whole["faulted_slices"] += 1
                     print(f"  (faults in this slice: {[f['code'] for f in faults]})", flush=True)
-                return d.loop.clock
+                whole["wake"].merge(clock.wake_latency)
+                whole["compute"].merge(clock.compute_time)
+                whole["overruns"] += clock.overruns
+                return SimpleNamespace(wake_latency=clock.wake_latency.since(w0),
+                                       compute_time=clock.compute_time.since(c0),
+                                       overruns=clock.overruns - o0, skipped_deadlines=clock.skipped_deadlines - s0)
             finally:
                 d.close()
 
-        result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=opts.busy_wait_s, run_slice=run_slice,
-                                         cpu=loop_cpu)
+        gc_watch = GcWatch().install()  # every collection in the process, whichever thread ran it
+        try:
+            result = compare_with_cyclictest(opts.seconds, 1e-3, busy_wait_s=busy_wait_s, run_slice=run_slice,
+                                             cpu=loop_cpu)
+        finally:
+            gc_watch.remove()
+        result["gc"] = gc_watch.take()
         result["emulator"] = {"rt": emu.info.get("rt")}
     result["allocated_blocks"] = dict(blocks, per_tick=blocks["blocks"] / max(1, blocks["ticks"]))
+    w, c = whole["wake"], whole["compute"]
+    result["whole_slices"] = {"ticks": c.count, "overruns_clock": whole["overruns"],
+                              "faulted_slices": whole["faulted_slices"],
+                              "wake_p99_us": w.percentile(99) / 1e3, "compute_p50_us": c.percentile(50) / 1e3,
+                              "compute_p99_us": c.percentile(99) / 1e3, "compute_p99_9_us": c.percentile(99.9) / 1e3}
     if rt_reports and rt_reports[-1] is not None:
         result["rt"] = rt_reports[-1].as_dict()  # the loop thread's set-up in the last slice
     result["placement"] = ({"loop_cpu": loop_cpu, "emulator_and_other_threads_cpus": others}
@@ -152,7 +185,16 @@ def loop_emulator(opts: BenchOptions) -> dict:
         a = result["allocated_blocks"]
         print(f"allocated blocks (sys.getallocatedblocks, the middle 60 % of each slice): {a['blocks']:+d} over "
               f"{a['ticks']} ticks, {a['per_tick']:.4f} per tick (goal 0)", flush=True)
-        print(_format_goals(result["goals"]), flush=True)
+        ws = result["whole_slices"]
+        print(f"whole slices (start-up ticks included, {ws['ticks']} ticks, {ws['faulted_slices']} of 4 "
+              "slices faulted): "
+              f"wake p99 {ws['wake_p99_us']:.0f} us, compute p50 {ws['compute_p50_us']:.0f} p99 "
+              f"{ws['compute_p99_us']:.0f} p99.9 {ws['compute_p99_9_us']:.0f} us", flush=True)
+        g = result["gc"]
+        print("garbage collections in the run (count, longest ms) by generation: "
+              + ", ".join(f"{g[f'gc{i}_count']} / {g[f'gc{i}_max_ms']}" for i in range(3)), flush=True)
+        print(_format_goals(result["goals"]) + " (the steady part: axes enabled, from a fifth of each slice)",
+              flush=True)
     return result
 
 
