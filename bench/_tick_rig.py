@@ -218,7 +218,7 @@ def tick_allocations(rig: TickRig, ticks: int = 10_000, away_m: Sequence[float] 
     object made before tracing and freed inside the window would look like a new one in its place),
     a few ticks each followed by ``settle_free_lists`` put every float in circulation under
     tracing, and the free lists are full of the harness's blocks at both snapshots. With moves in
-    the window a float or two more or fewer can remain (measured: -1 to +2 over all code, always
+    the window a float or two more or fewer can remain (measured: -1 to +3 over all code, always
     24-byte floats): the control code holds some values in a fresh float in one state and in a
     shared one (a constant, another attribute's) in another, and which one a move leaves at the
     end depends on the ticks the VM stalled. ``unreachable``: objects ``gc.collect()`` found after

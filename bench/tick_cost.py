@@ -176,14 +176,18 @@ def run() -> dict:
         rig.enable()
         rig.move([0.18, 0.12], duration_s=8.0)
         out["sections"] = _sections(rig)
-        alloc = tick_allocations(rig, 10_000)
+        alloc = tick_allocations(rig, 10_000, move=False)
+        moving = tick_allocations(rig, 10_000, move=True)
         rig.move([0.16, 0.14])
         exc = tick_exceptions(rig, 1000, no_frame_every=4)
         out["allocation"] = {"ticks": alloc["ticks"], "net_blocks": alloc["net_blocks"],
                              "total_blocks": alloc["total_blocks"],
                              "blocks_per_tick": alloc["net_blocks"] / alloc["ticks"],
                              "lines_moved": alloc["moved"][:3], "unreachable": alloc["unreachable"],
-                             "transient_peak_bytes": alloc["peak_bytes"], "exceptions_in_1000_ticks": len(exc),
+                             "moving_net_blocks": moving["net_blocks"], "moving_total_blocks": moving["total_blocks"],
+                             "moving_lines_moved": moving["moved"][:3],
+                             "transient_peak_bytes": max(alloc["peak_bytes"], moving["peak_bytes"]),
+                             "exceptions_in_1000_ticks": len(exc),
                              "faults": rig.faults()}
         out["gil_handoffs_in_200_ticks"] = {"tick_socket": tick_gil_handoffs(rig, 200)}
     with TickRig(tick_socket=False) as rig:  # the socket methods: FIONREAD + recv_into, send
@@ -208,13 +212,15 @@ def format_report(r: dict) -> str:
     lines.append(f"ticks in which a thread waiting for the GIL got it (of 200): TickSocket {g['tick_socket']}, "
                  f"socket methods {g['socket_methods']}")
     a = r["allocation"]
-    lines.append(f"allocation over {a['ticks']} ticks: net {a['net_blocks']} blocks by daemon/ and hal/ "
-                 f"({a['total_blocks']} by all code; {a['blocks_per_tick']:.4f} per tick), cycles {a['unreachable']}, "
+    lines.append(f"allocation over {a['ticks']} holding ticks: net {a['net_blocks']} blocks by daemon/ and hal/ "
+                 f"({a['total_blocks']} by all code; {a['blocks_per_tick']:.4f} per tick), cycles {a['unreachable']}; "
+                 f"with a move away and back: {a['moving_net_blocks']} ({a['moving_total_blocks']} by all code); "
                  f"one tick's transient peak {a['transient_peak_bytes']} B; "
                  f"exceptions in 1000 ticks (every 4th without a frame): {a['exceptions_in_1000_ticks']}")
-    if a["lines_moved"]:
-        lines.append("  blocks moved between lines (free lists; no net): "
-                     + ", ".join(f"{w.rsplit('/', 1)[-1]} {n:+d}" for w, n, _ in a["lines_moved"]))
+    for key, what in (("lines_moved", "holding"), ("moving_lines_moved", "moving")):
+        if a[key]:
+            lines.append(f"  {what}, lines whose count changed (a float off a free list keeps its first line): "
+                         + ", ".join(f"{w.rsplit('/', 1)[-1]} {n:+d}" for w, n, _ in a[key]))
     return "\n".join(lines)
 
 

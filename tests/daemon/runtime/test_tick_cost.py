@@ -4,8 +4,9 @@ no moment inside the tick where another thread can take the GIL.
 
 The tick runs on the ``emulator`` backend in real-time mode against the emulator's own socket,
 stepped by hand (``bench/_tick_rig.py``): the backend's receive path, the control step and
-supervision of both axes, the write and the telemetry row, moving and holding. Timing figures are
-``python -m bench tick-cost``'s, not asserts.
+supervision of both axes, the write and the telemetry row, moving and holding; and once through
+the loop thread's own ``ControlLoop.run`` with the ``RealTimeClock`` on a simulated time base
+(``TickRig(realtime=True)``). Timing figures are ``python -m bench tick-cost``'s, not asserts.
 """
 
 from __future__ import annotations
@@ -56,8 +57,9 @@ def test_the_loop_threads_run_leaves_nothing_allocated():
 
 
 # Moving, a value may end in a fresh float where it began in a shared one (tick_allocations): a
-# handful of 24-byte blocks either way, never one per thousand ticks, which a leak would be.
-MOVING_SLACK_BLOCKS = 4
+# handful of 24-byte blocks either way (measured -1 to +3 over all code), fewer than the 10 of
+# one block per thousand ticks, the smallest leak this must see (20 blocks in the test below).
+MOVING_SLACK_BLOCKS = 6
 
 
 def test_ten_thousand_ticks_with_moves_keep_no_more_than_a_state_holds(rig):
