@@ -132,6 +132,16 @@ class AxisControl:
         traj = self.trajectory
         traj.evaluate(t_s)
         self.error_m = traj.position_m - x
+        stale = obs.stale_ticks
+        if stale:
+            # No new sample this tick (the observer holds its estimates): the reference has moved on
+            # a period, the last position has not. Predict it over its age at the held v_hat, so a
+            # late sample is not read as a following error of v*dt (0.19 mm, 1.5 mA of K1 e at
+            # 0.19 m/s). Bounded by the gap the observer bridges; the supervision sees the measured x.
+            age_s = stale * obs.p.sample_period_s
+            if age_s > obs.p.max_dt_s:
+                age_s = obs.p.max_dt_s
+            x += obs.velocity_m_per_s * age_s
         self.current_A = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
                                                  x, obs.velocity_m_per_s, obs.accel_m_per_s2,
                                                  obs.coulomb_param_N)

@@ -6,7 +6,8 @@ daemon's own control code, linearised here term by term:
     plant (valve, cylinder, oil, friction, 200 Hz RC filters)  --ZOH over one sample period-->
     measurement y[k] = (x, p_h filtered, p_r filtered) at t_k           (sensors: no quantisation)
     F_a = p_h A_h - p_r A_r with the *daemon's* areas (eq. 1, ``AxisControl.step``)
-    observer (``CombinedObserver.update``, Euler at the sample period, its step caps included):
+    observer (``CombinedObserver.update`` at the nominal sample period, its step caps included; a
+    late sample's longer step is outside a model of uniform sampling, and is ramp-exact):
         velocity filter  v_hat = g_v (x - x_f),  x_f += g_v dt (x - x_f)
         Friedland-Park   linearised about its converged estimate (dz/dt = 0 there, so w = 0)
         acceleration     acc_hat = (1 - lam) w, lam = max(0, 1 - |v0|/D_v)

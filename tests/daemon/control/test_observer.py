@@ -133,19 +133,77 @@ def test_stale_sample_holds_estimates_and_counts():
 
 
 def test_late_sample_integrates_the_measured_interval():
-    """A sample 3 ms after the previous one is one 3 ms step, not a 1 ms step (capped at k_v*dt = 1)."""
+    """A sample 3 ms after the previous one is one 3 ms step at the nominal decay per second: from
+    rest, the filter's step response (1 - (1 - k_v dt0)**3) of the 3 ms mean speed."""
     a = CombinedObserver(params(velocity_gain_rad_s=200.0))
     a.reset(0.1, 0.0, 0)
     a.update(0.1003, 0.0, 3 * DT, 1)
     assert a.dt_used_s == pytest.approx(3 * DT)
-    assert a.velocity_m_per_s == pytest.approx(200.0 * 0.0003)
-    assert a.filtered_position_m == pytest.approx(0.1 + 0.6 * 0.0003)
-    b = CombinedObserver(params(velocity_gain_rad_s=500.0))
+    assert a.velocity_m_per_s == pytest.approx((1.0 - 0.8 ** 3) * 0.1)
+    # x_f where the nominal step would have left it with this v_hat: x - x_f = (1 - k_v dt0) v/k_v
+    assert a.filtered_position_m == pytest.approx(0.1003 - 0.8 * a.velocity_m_per_s / 200.0)
+    b = CombinedObserver(params(velocity_gain_rad_s=1500.0))
     b.reset(0.1, 0.0, 0)
-    b.update(0.1003, 0.0, 3 * DT, 1)  # k_v*dt = 1.5 -> capped to a deadbeat step: v = dx/dt
+    b.update(0.1003, 0.0, 3 * DT, 1)  # k_v*dt0 = 1.5 -> capped to a deadbeat step: v = dx/dt
     assert b.velocity_m_per_s == pytest.approx(0.1)
     assert b.filtered_position_m == pytest.approx(0.1003)
     c = CombinedObserver(params())
     c.reset(0.1, 0.0, 0)
     c.update(0.1, 0.0, 1.0, 1)  # a 1 s gap is capped at max_dt_s
     assert c.dt_used_s == pytest.approx(c.p.max_dt_s)
+
+
+def _cruising(speed_m_per_s=0.18, force_N=150.0, n=400):
+    """An observer converged on a constant-velocity ramp at the nominal period, and its clock."""
+    obs = CombinedObserver(params())
+    obs.reset(0.1, 0.0, 0)
+    for k in range(1, n):
+        obs.update(0.1 + speed_m_per_s * k * DT, force_N, k * DT, k)
+    return obs, (n - 1) * DT, n - 1
+
+
+@pytest.mark.parametrize("intervals_ms", [(2.0,), (1.5, 0.5), (3.0, 1.0, 2.0), (0.5, 0.5, 4.0)])
+def test_late_samples_on_a_ramp_do_not_jump_the_estimates(intervals_ms):
+    """A late sample on a constant-velocity ramp is a longer ramp: v_hat, a_hat and acc_hat stay
+    where they were (the paper's Euler step took the extra travel for speed: +40 % at 2 ms, and
+    a_hat = z - k|v|^mu turned that into an acc_hat of tens of m/s^2)."""
+    speed, force = 0.18, 150.0
+    obs, t, k = _cruising(speed, force)
+    v0, a0, acc0 = obs.velocity_m_per_s, obs.coulomb_param_N, obs.accel_m_per_s2
+    assert v0 == pytest.approx(speed, rel=1e-9)
+    for dt_ms in intervals_ms:
+        t += dt_ms * 1e-3
+        k += 1
+        obs.update(0.1 + speed * t, force, t, k)
+        assert obs.velocity_m_per_s == pytest.approx(speed, rel=1e-9)
+        assert obs.coulomb_param_N == pytest.approx(a0, abs=1e-6)
+        assert obs.accel_m_per_s2 == pytest.approx(acc0, abs=1e-6)
+    for _ in range(3):  # and the nominal steps after it carry on from the same state
+        t += DT
+        k += 1
+        obs.update(0.1 + speed * t, force, t, k)
+        assert obs.velocity_m_per_s == pytest.approx(speed, rel=1e-9)
+        assert obs.accel_m_per_s2 == pytest.approx(acc0, abs=1e-6)
+
+
+def test_a_two_period_sample_decays_like_two_nominal_ones():
+    """The same decay per second at any interval: one 2 ms update of the velocity filter and of the
+    friction error (v and F held) equals two 1 ms updates."""
+    speed, force = 0.1, 200.0
+    one, t, k = _cruising(speed, force)
+    two, _, _ = _cruising(speed, force)
+    for obs in (one, two):
+        obs.set_friction_estimate(50.0)
+    x_next = 0.1 + speed * (t + 2 * DT) + 1e-4  # a step in position too: the filter's decay shows
+    one.update(x_next, force, t + 2 * DT, k + 1)
+    # two nominal steps: the first sees the ramp's midpoint (the same interpolation a late sample implies)
+    two.update(0.5 * (two.last_position_m + x_next), force, t + DT, k + 1)
+    two.update(x_next, force, t + 2 * DT, k + 2)
+    assert one.velocity_m_per_s == pytest.approx(two.velocity_m_per_s, rel=1e-9)
+    # the friction error's decay uses |v_hat| of its own step; compare with the speed held
+    g = one.p.friction_gain * one.p.friction_exponent * speed ** 0.5 / M
+    e0 = 50.0 - force
+    held, _, _ = _cruising(speed, force)
+    held.set_friction_estimate(50.0)
+    held.update(0.1 + speed * (t + 2 * DT), force, t + 2 * DT, k + 1)
+    assert held.coulomb_param_N - force == pytest.approx(e0 * (1.0 - g * DT) ** 2, rel=1e-6)
