@@ -173,8 +173,9 @@ def format_feedforward(name: str, f: FeedForwardReport) -> list[str]:
              f"{d['velocity_lag_s'] * 1e3:.3f} ms",
              f"  3. A K_p, blocked-rod force per ampere at null (null pressure gain K_q/K_c times the area): "
              f"{d['force_gain_N_per_A']:.4g} N/A",
-             f"  4. i_th of eq. 34 = breakaway F_s/(A K_p) + the current that passes no flow (lap + play): "
-             f"{d['threshold_current_A'] * 1e3:.3f} mA",
+             "  4. i_th of eq. 34 = breakaway F_s against the null pressure gain + the current that passes no flow",
+             f"     (lap + play), the plant model's per direction: extending {d['threshold_extend_A'] * 1e3:.3f}, "
+             f"retracting {d['threshold_retract_A'] * 1e3:.3f}, mean {d['threshold_current_A'] * 1e3:.3f} mA",
              "     eq. 34 on the error (sgn(x_d - x) ramped over a band) is loop stiffness i_th/band; the narrowest",
              "     band that keeps the AFC in use certified on the nominal plant (desired-velocity mode: none):"]
     for t in f["band"]["tried"]:

@@ -17,12 +17,17 @@ Step 3, A K_p: the blocked-rod force per ampere at null (rod held, pressures and
          the combined observer's Coulomb estimate a_hat (eq. 8) into the current that holds it, and
          M/(A K_p) is the same for the inertia (the acceleration feedback K3 of eq. 24 acts on the
          same path: K3 (a_d - acc_hat) is the loop's way to supply this current).
-Step 4, i_th of eq. 34: the current that breaks the rod away at rest, F_s/(A K_p) (static friction
-         against the pressure gain, the paper's explanation of the deadband) plus the valve's spool
-         lap and torque-motor play (current that passes no flow); on a machine, the quasi-static
-         test's threshold (``hydrotrack tune --from``). The ramp band of i_c is the narrowest
-         whose small-error stiffness i_th/band keeps the law certified (``certificate``), so the
-         correction never makes a gain stable only thanks to the deadband it corrects.
+Step 4, i_th of eq. 34: the current that breaks the rod away at rest: static friction F_s against
+         the valve's null pressure gain (the paper's explanation of the deadband) plus the spool lap
+         and torque-motor play (current that passes no flow). The plant model computes it, per
+         direction (``threshold_current_A`` of its analysis face, ``plant_emulator/deadband.py``:
+         the lands of a single-rod cylinder meter across different pressure drops, so extending and
+         retracting differ by ~9 %); eq. 34 takes one value, the mean of both, as the quasi-static
+         test reports it on a machine (``hydrotrack tune --from``). (F_s/(A K_p) with the
+         linearisation's A K_p is the same physics to first order: within 0.2 % of that mean.)
+         The ramp band of i_c is the narrowest whose small-error stiffness i_th/band keeps the law
+         certified (``certificate``), so the correction never makes a gain stable only thanks to the
+         deadband it corrects.
 
 None of this runs on the tick: ``hydrotrack tune`` prints the steps and the config carries the
 numbers (``[axis_defaults.controller]``). Reaches the plant through ``hal.plant_model()``.
@@ -47,8 +52,10 @@ class FeedForwardDesign:
     velocity_ff_A_per_m_per_s: float  # 1/K_v
     accel_ff_A_per_m_per_s2: float  # tau_v/K_v + M/(A K_p)
     friction_ff_A_per_N: float  # 1/(A K_p)
-    threshold_current_A: float  # i_th (step 4): F_s/(A K_p) + lap + play
+    threshold_current_A: float  # i_th (step 4): the mean of the two directions below
     mass_kg: float
+    threshold_extend_A: float  # breakaway current from rest, extending (plant model, step 4)
+    threshold_retract_A: float  # the same, retracting
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -91,11 +98,12 @@ def design_feedforward(axis: AxisConfig, plant_params, sample_period_s: float,
     tau_v = float(np.mean(tau)) + 0.5 * sample_period_s
     akp = blocked_force_gain(lin(plant_params, mid, 0.0))
     m = axis.mechanics.mass_kg
-    v = plant_params.valve
-    # Step 4: breakaway through the pressure gain, plus the current that passes no flow at all.
-    i_th = plant_params.friction.static_N / akp + (v.lap_fraction + v.hysteresis_fraction) * v.rated_current_A
+    # Step 4: breakaway through the pressure gain, plus the current that passes no flow at all, as the
+    # plant model computes it for each direction.
+    th = hal.plant_model().threshold_current_A
+    i_out, i_in = (th(plant_params, plant_params.friction.static_N, s) for s in (1, -1))
     return FeedForwardDesign(design_speed_m_per_s, kv, tau_v, akp, 1.0 / kv, tau_v / kv + m / akp, 1.0 / akp,
-                             i_th, m)
+                             0.5 * (i_out + i_in), m, i_out, i_in)
 
 
 def with_feedforward(gains: ControlGains, ff: FeedForwardDesign, band_m: float | None = None,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,3 +65,25 @@ def test_designed_feedforward_cuts_the_unshifted_error(cfg, ff):
           f"lag {bare.lag_s * 1e3:.0f} -> {fed.lag_s * 1e3:.0f} ms")
     assert fed.rms_position_unshifted_m < 0.3 * bare.rms_position_unshifted_m
     assert fed.lag_s <= 0.002 < bare.lag_s
+
+
+def test_threshold_is_the_plant_models_breakaway_in_both_directions(cfg, ff):
+    """Step 4 has one implementation: the plant model's per-direction breakaway current (static friction
+    against the null pressure gain, plus lap and play; ``plant_emulator/deadband.py``), reached through
+    ``hal.plant_model()``; eq. 34's i_th is their mean, and the shipped configs carry that number."""
+    import hal
+
+    th = hal.plant_model().threshold_current_A
+    p = plant_params_for(cfg)
+    out, back = th(p, p.friction.static_N, 1), th(p, p.friction.static_N, -1)
+    assert (ff.threshold_extend_A, ff.threshold_retract_A) == (out, back)
+    assert ff.threshold_current_A == pytest.approx(0.5 * (out + back), rel=1e-12)
+    assert back > 1.05 * out  # the single-rod cylinder's two directions differ: not a constant copied twice
+    # the same physics through the linearisation's blocked-rod force gain, to first order
+    v = p.valve
+    no_flow_A = (v.lap_fraction + v.hysteresis_fraction) * v.rated_current_A
+    first_order = p.friction.static_N / ff.force_gain_N_per_A + no_flow_A
+    assert first_order == pytest.approx(ff.threshold_current_A, rel=0.005)
+    for name in ("hydrotrack.toml", "hardware.example.toml"):
+        shipped = load_config(Path(__file__).parents[3] / "config" / name).axes["x"].controller.threshold_current_mA
+        assert shipped == pytest.approx(ff.threshold_current_A * 1e3, abs=5e-4), name
