@@ -37,6 +37,8 @@ Deadband correction, two ways (``deadband_on_error``), and a third at rest (``re
 - at rest, stuck short (``rest_deadzone_m`` > 0, desired-velocity mode only): with v_d = 0 and
   |e| > dz, i_c = i_th*sgn(e)*min(1, (|e| - dz)/dz). Zero within +-dz (one sensor count), so the
   small-signal loop is untouched; it breaks the rod away when K1 e alone is below the Coulomb current.
+  It is latched off once |e| <= dz and re-armed by the next move or by |e| > ``REARM``*dz, so a
+  reading that flickers by one count at a target between two counts does not switch it.
   The push never takes the total current past ``rest_current_cap_A`` (0.9 of the supervision's
   motion threshold, ``safety.motion_current_mA``): a rod held by static friction with a current the
   supervision must read as flow would trip its frozen-sensor check (``position_motion_mismatch``).
@@ -49,6 +51,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from daemon.config import ControllerKind  # a value of the config's controller section; re-exported here
+
+#: The at-rest push, once the rod has come within ``rest_deadzone_m``, stays off until the error exceeds
+#: this many deadzones: the farthest a one-count flicker of the reading reaches from inside a one-count
+#: deadzone (2 counts), so a rod that rests any farther off (the 50 um final-error budget) is pushed.
+REARM = 2.0
+_REARM_SLACK_M = 1e-9  # float rounding of a reading exactly REARM deadzones off is not a re-arm
 
 
 @dataclass(slots=True, frozen=True)
@@ -83,6 +91,7 @@ class TrackingController:
     unlimited_current_A: float = 0.0
     current_A: float = 0.0
     saturated: bool = False
+    rest_push_armed: bool = True  # the at-rest push may act (see REARM)
 
     def compute(self, x_d: float, v_d: float, a_d: float, x: float, v_hat: float, acc_hat: float,
                 coulomb_param_N: float = 0.0) -> float:
@@ -91,8 +100,12 @@ class TrackingController:
         e = x_d - x
         self.position_term_A = g.k1_A_per_m * e
         self.velocity_term_A = g.k2_A_per_m_per_s * (v_d - v_hat)
-        # K3 is 0 for the PD baseline, which then is exactly eq. 35.
-        self.accel_term_A = g.k3_A_per_m_per_s2 * (a_d - acc_hat)
+        # K3 is 0 for the PD baseline, which then is exactly eq. 35. In a hold (v_d = 0; desired-velocity
+        # mode of i_c) the AFC holds as the PD: a rod held by static friction has acc_hat = 0 by eq. 18
+        # (lam = 1), but a one-count flicker of the reading gives v_hat = k_v*q = 10 mm/s, lam 0.5, and
+        # acc_hat = (F_a - F_c_hat)/(2M), the static-friction force read as acceleration: K3 turned
+        # each flicker into up to +-2.5 mA. (The certificate models this: ``loop_model``.)
+        self.accel_term_A = g.k3_A_per_m_per_s2 * (a_d - acc_hat) if v_d != 0.0 or g.deadband_on_error else 0.0
         ff = g.velocity_ff_A_per_m_per_s * v_d + g.accel_ff_A_per_m_per_s2 * a_d
         sv = v_d / g.friction_ff_velocity_m_per_s
         if sv > 1.0:
@@ -117,11 +130,21 @@ class TrackingController:
             self.deadband_term_A = lam * g.threshold_current_A * sv
             ff += (1.0 - lam) * i_slide * sv
             dz = g.rest_deadzone_m
-            if dz > 0.0 and v_d == 0.0:
+            if v_d != 0.0:
+                self.rest_push_armed = True  # every move ends armed
+            elif dz > 0.0:
                 # At rest, stuck short of the target by more than the deadzone: the breakaway current
                 # on the error's sign, ramped in over a second deadzone width. Zero within +-dz, so the
-                # small-signal loop (the certificate's) is untouched.
-                r = (abs(e) - dz) / dz
+                # small-signal loop (the certificate's) is untouched. Once the rod has come within dz
+                # the push is off until the error exceeds REARM*dz: a target between two sensor counts
+                # leaves the reading flickering by one count, and a push that followed it switched
+                # up to i_th (2 mA) per flicker, the hold's current out of its 1 mA budget.
+                ae = e if e > 0.0 else -e
+                if ae <= dz:
+                    self.rest_push_armed = False
+                elif ae > REARM * dz + _REARM_SLACK_M:
+                    self.rest_push_armed = True
+                r = (ae - dz) / dz if self.rest_push_armed else 0.0
                 if r > 0.0:
                     if r > 1.0:
                         r = 1.0

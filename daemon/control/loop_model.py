@@ -20,7 +20,9 @@ daemon's own control code, linearised here term by term:
 At v0 = 0 the AFC's acceleration term is taken fully on (lam = 0) with the friction estimate held:
 the static-friction blend of eq. 15 switches it off only while |v_hat| < D_v, and any hold oscillation
 worth the name (a 0.1 mm ripple at 80 Hz is 0.05 m/s) lives above D_v. Certifying the law with the
-blend would certify it because of a nonlinearity, like a deadband.
+blend would certify it because of a nonlinearity, like a deadband. In the desired-velocity mode of
+i_c the law itself drops the K3 term while the reference rests (v_d = 0: a hold is a PD, whatever
+the rod does), so there the v0 = 0 points are certified with K3 off, as the law runs.
 
 Lockstep timing: the backend advances the plant over [t_k, t_k+1] with the current written after the
 sample at t_k was read, so ``delay = 0`` is the zero-order hold alone; the real-time emulator adds
@@ -206,7 +208,8 @@ def loop_model(plant, gains: ControlGains, obs: ObserverParams, head_area_m2: fl
     k_ic = gains.threshold_current_A / band if band > 0.0 and gains.deadband_on_error else 0.0
     pos = np.zeros(m)
     pos[:n] = cx
-    c = -(gains.k1_A_per_m + k_ic) * pos - gains.k2_A_per_m_per_s * v_hat - gains.k3_A_per_m_per_s2 * acc
+    k3 = gains.k3_A_per_m_per_s2 if v0 != 0.0 or gains.deadband_on_error else 0.0  # as the law (see above)
+    c = -(gains.k1_A_per_m + k_ic) * pos - gains.k2_A_per_m_per_s * v_hat - k3 * acc
     # (with the desired-direction i_c the Coulomb share is (1 - lam(v0)) of it, v_d = v0 here)
     ff_share = 1.0 if gains.deadband_on_error else min(1.0, abs(v0) / gains.static_velocity_m_per_s)
     if friction_state and gains.friction_ff_A_per_N != 0.0 and ff_share > 0.0:

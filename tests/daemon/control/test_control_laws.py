@@ -122,12 +122,16 @@ def test_rest_deadzone_pushes_a_stuck_rod_only_at_rest_and_beyond_one_count():
 
     g = replace(gains(ControllerKind.PD, ith=2e-3), deadband_on_error=False, rest_deadzone_m=25e-6)
     c = TrackingController(g)
-    c.compute(x_d=0.1 + 20e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
-    assert c.deadband_term_A == 0.0  # within one count
     c.compute(x_d=0.1 + 37.5e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
     assert c.deadband_term_A == pytest.approx(1e-3)  # half-way up the ramp
     c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
     assert c.deadband_term_A == pytest.approx(-2e-3)  # full i_th, the error's sign
+    c.compute(x_d=0.1 + 20e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0  # within one count: and off from here ...
+    c.compute(x_d=0.1 + 37.5e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == 0.0  # ... through a one-count flicker ...
+    c.compute(x_d=0.1 - 80e-6, v_d=0.0, a_d=0.0, x=0.1, v_hat=0.0, acc_hat=0.0)
+    assert c.deadband_term_A == pytest.approx(-2e-3)  # ... until the rod rests beyond two counts
     # moving reference (v_d = 0.1 m/s > D_v): no breakaway term at all, whatever the error
     c.compute(x_d=0.1 + 80e-6, v_d=0.1, a_d=0.0, x=0.1, v_hat=0.1, acc_hat=0.0)
     assert c.deadband_term_A == 0.0
