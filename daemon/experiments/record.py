@@ -26,6 +26,10 @@ class Recording:
         self.n = 0
         self.axis = axis  # the recorded axis (taken from the AxisControl by ``add``): names the columns
         self.data = {name: np.full(n, np.nan) for name in COLUMNS}
+        #: Real time only: the interval each row's sample closed (the observer's ``observer_dt_s`` pin;
+        #: 0 where the tick had no new sample), so an analysis can put the positions on the samples'
+        #: own time base (``controller_run.velocity_of``). None in lockstep: every tick is a sample.
+        self.sample_dt_s: np.ndarray | None = None
 
     def add(self, t_s: float, ax: AxisControl, p_head_Pa: float, p_rod_Pa: float,
             truth: tuple[float, float, float, float, float] | None) -> None:

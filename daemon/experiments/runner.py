@@ -110,6 +110,7 @@ def _run_move_realtime(ses: Session, plan: MovePlan) -> Recording:
     rec.data["t"][:] = rows[:, HEAD_PIN["t_s"]]
     for col, fld in _FROM_ROW.items():
         rec.data[col][:] = rows[:, axis_column(ses.index, fld)]
+    rec.sample_dt_s = rows[:, axis_column(ses.index, "observer_dt_s")].copy()
     return rec
 
 
