@@ -18,8 +18,9 @@ than a PD does; the design tests exactly that, with the same procedure for both 
 3. the hold budget: at rest the rod may sit on a count boundary of the position sensor and dither
    by one count q; the velocity filter turns that step into k_v q for a sample, so a one-count
    dither costs (K1 + 2 K2 k_v) q of current peak to peak, which must stay within ``HOLD_PP_A``
-   (1 mA, issue 14). The acceleration term costs nothing there: eq. 15's blend holds acc_hat at 0
-   while |v_hat| < D_v. Of the (K3, K2) that meet it, the one with the largest K1_max.
+   (1 mA, issue 14). The acceleration term costs nothing there: the law drops K3 while the reference
+   rests (eq. 15's blend alone would not hold acc_hat at 0: the one-count step reads v_hat = k_v q =
+   10 mm/s, half of D_v). Of the (K3, K2) that meet it, the one with the largest K1_max.
 
 The lap- and play-free run (``limit_cycle``) and the compare check the result; nothing here runs a
 move. ``hydrotrack tune`` prints the tables.
