@@ -21,7 +21,7 @@ the per-sample gain g*dt0 of both filters is capped at 1 (a deadbeat step). At t
 (k_v = 400 rad/s, dt0 = 1 ms: g = 0.4) the cap is inactive; it only bites for an aggressive k.
 
 Late or missing samples: each update integrates over the *measured* interval dt between the sample
-timestamps, capped at ``max_dt_s``, at the same decay per second as the nominal step: a per-sample
+timestamps (its decays capped at ``max_dt_s``), at the same decay per second as the nominal step: a per-sample
 factor q = 1 - g becomes q**(dt/dt0). For the velocity filter that is the ramp-invariant step
        v_hat[k] = q**(dt/dt0)*v_hat[k-1] + (1 - q**(dt/dt0))*(x[k] - x[k-1])/dt,
 exact for a constant velocity at any dt (a late sample is a longer ramp, not a faster one), and at
@@ -71,7 +71,7 @@ class CombinedObserver:
     w_m_per_s2: float = 0.0  # eq. 9
     accel_m_per_s2: float = 0.0  # acc_hat, eq. 18
     applied_force_N: float = 0.0  # F_a used in the last update
-    dt_used_s: float = 0.0
+    dt_used_s: float = 0.0  # the last update's sample interval (the decays integrate at most max_dt_s of it)
 
     def reset(self, position_m: float, t_s: float, seq: int, coulomb_param_N: float = 0.0) -> None:
         """Start at rest at ``position_m`` with a given friction estimate."""
@@ -107,7 +107,9 @@ class CombinedObserver:
         r = dt / dt0
         nominal = 0.999999 < r < 1.000001
         self.stale_ticks = 0
-        self.last_seq, self.last_t_s, self.dt_used_s = seq, t_s, dt
+        # The interval the sample closed, uncapped: what the finite difference used, and what a twin
+        # observer fed from the telemetry rows needs to repeat this step exactly.
+        self.last_seq, self.last_t_s, self.dt_used_s = seq, t_s, interval
         self.applied_force_N = applied_force_N
 
         # 1. Velocity filter (Fig. 5).

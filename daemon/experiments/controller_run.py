@@ -35,25 +35,20 @@ def velocity_of(rec: Recording, dt_s: float) -> np.ndarray:
     return zero_phase_derivative(rec["x"], dt_s)
 
 
-def sample_timed_derivative(t_s: np.ndarray, x_m: np.ndarray, sample_dt_s: np.ndarray, dt_s: float,
-                            max_gap_s: float = 0.004) -> np.ndarray:
+def sample_timed_derivative(t_s: np.ndarray, x_m: np.ndarray, sample_dt_s: np.ndarray, dt_s: float) -> np.ndarray:
     """The off-line differentiator on the samples' times, read back at each row's sample.
 
     In real time the rows are ticks, not samples: a tick without a new sample repeats the last
     position (``sample_dt_s`` 0) and a stalled loop skips ticks, so the rows' positions on a uniform
     grid read a 2-count step after every gap as a burst of speed (up to twice the RMS error of the
     law itself, measured). The sample instants follow from the observer's measured intervals (the
-    emulator's clock; beyond the observer's ``max_gap_s`` cap, the rows' interval in whole periods);
-    the positions are resampled onto a uniform grid there, differentiated, and each row gets the
-    derivative at its own sample's instant.
+    emulator's clock, uncapped); the positions are resampled onto a uniform grid there,
+    differentiated, and each row gets the derivative at its own sample's instant.
     """
     fresh = np.nonzero(sample_dt_s > 0.0)[0]
     if len(fresh) < 3:
         return zero_phase_derivative(x_m, dt_s)
-    step = sample_dt_s[fresh[1:]].copy()
-    capped = step >= max_gap_s - 1e-9
-    step[capped] = np.maximum(step[capped], np.round(np.diff(t_s[fresh])[capped] / dt_s) * dt_s)
-    ts = t_s[fresh[0]] + np.concatenate(([0.0], np.cumsum(step)))
+    ts = t_s[fresh[0]] + np.concatenate(([0.0], np.cumsum(sample_dt_s[fresh[1:]])))
     grid = np.arange(ts[0], ts[-1] + 0.5 * dt_s, dt_s)
     vg = zero_phase_derivative(np.interp(grid, ts, x_m[fresh]), dt_s)
     last = np.maximum.accumulate(np.where(sample_dt_s > 0.0, np.arange(len(x_m)), fresh[0]))

@@ -149,8 +149,11 @@ def test_late_sample_integrates_the_measured_interval():
     assert b.filtered_position_m == pytest.approx(0.1003)
     c = CombinedObserver(params())
     c.reset(0.1, 0.0, 0)
-    c.update(0.1, 0.0, 1.0, 1)  # a 1 s gap is capped at max_dt_s
-    assert c.dt_used_s == pytest.approx(c.p.max_dt_s)
+    c.set_friction_estimate(50.0)
+    c.update(0.102, 0.0, 1.0, 1)  # a 1 s gap: its mean speed, the decays integrate only max_dt_s
+    assert c.dt_used_s == pytest.approx(1.0)  # reported uncapped: a twin fed from the rows repeats it
+    q = (1.0 - 400.0 * DT) ** (c.p.max_dt_s / DT)
+    assert c.velocity_m_per_s == pytest.approx((1.0 - q) * 0.002)
 
 
 def _cruising(speed_m_per_s=0.18, force_N=150.0, n=400):
@@ -207,3 +210,22 @@ def test_a_two_period_sample_decays_like_two_nominal_ones():
     held.set_friction_estimate(50.0)
     held.update(0.1 + speed * (t + 2 * DT), force, t + 2 * DT, k + 1)
     assert held.coulomb_param_N - force == pytest.approx(e0 * (1.0 - g * DT) ** 2, rel=1e-6)
+
+
+def test_a_twin_fed_the_reported_intervals_repeats_the_observer_through_a_long_gap():
+    """The real-time sinusoid experiments run a twin observer from the telemetry rows, on the intervals
+    the live one reports (``dt_used_s``, the row's ``observer_dt_s``): it must repeat every step, a gap
+    longer than ``max_dt_s`` included (its decays are capped, its finite difference is not)."""
+    live, twin = CombinedObserver(params()), CombinedObserver(params())
+    live.reset(0.1, 0.0, 0, 100.0)
+    twin.reset(0.1, 0.0, 0, 100.0)
+    t_twin = 0.0
+    times_ms = [1, 2, 3, 5, 6, 13, 14, 15, 16.5, 17]
+    for k, t_ms in enumerate(times_ms, start=1):
+        t = t_ms * 1e-3
+        x, f = 0.1 + 0.05 * t, 120.0 + 10.0 * k
+        live.update(x, f, t, k)
+        t_twin += live.dt_used_s
+        twin.update(x, f, t_twin, k)
+        assert (twin.velocity_m_per_s, twin.coulomb_param_N, twin.accel_m_per_s2) == pytest.approx(
+            (live.velocity_m_per_s, live.coulomb_param_N, live.accel_m_per_s2), rel=1e-12, abs=1e-12)
