@@ -61,12 +61,10 @@ def _ordinary_priority() -> None:
     (``daemon/timing/rt.py``, ``setup_helper_threads``), and we inherit that from the thread that
     spawned us. Here no thread shares that GIL, so none needs it, and a FIFO companion would take
     a core from every ordinary process (the plant emulator in development) for as long as it
-    computes: its start-up alone is a second of imports. Lowering is always permitted. The network
-    service's threads then run at the lowest FIFO priority (``daemon.net.workers.set_fifo``), Zenoh's
-    runtime threads with them (created with the session from this thread, raised for that moment):
-    the Python threads' work is bounded by the ingress budget and their periods, Zenoh's by the
-    network's rate (it drops a flood's excess in its rings without Python). Measured: at
-    SCHED_OTHER on a busy machine a 10 000/s flood kept the targets ring full for tens of ms."""
+    computes: its start-up alone is a second of imports. Lowering is always permitted. With
+    ``zenoh.worker_priority`` > 0 the network service's threads and Zenoh's runtime threads run at
+    that FIFO priority (``daemon.net.workers.set_fifo``): targets get through a flood faster, but the
+    flood then sets the FIFO load of the housekeeping CPUs, so it is off by default (docs/zenoh.md)."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (OSError, AttributeError):
@@ -116,8 +114,8 @@ def _serve(cfg: DaemonConfig, handle, sock_path: Path, log, stop: threading.Even
             from daemon.net.service import ZenohService
             from daemon.net.session import NetError
 
-            try:  # its threads and Zenoh's at SCHED_FIFO helper_priority; this one stays ordinary
-                zsvc = ZenohService(handle, cfg, priority=cfg.loop.helper_priority).start()
+            try:  # its threads and Zenoh's at zenoh.worker_priority (0: ordinary, the default)
+                zsvc = ZenohService(handle, cfg, priority=cfg.zenoh.worker_priority).start()
             except NetError as err:
                 log.error("start-up failed: zenoh", error=str(err))
                 handle.notify("failed", error=f"zenoh: {err}")

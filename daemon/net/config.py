@@ -64,6 +64,14 @@ class ZenohConfig(_Strict):
     # The default is twice the 10 000/s flood a good sender must get through: the workers run in the
     # companion process (no GIL shared with the tick), ~30 us of its CPU per rejected message, so the
     # budget caps one worker at about 60 % of a core (docs/zenoh.md, "Ingress under a flood").
+    # 0 (SCHED_OTHER) by default: at FIFO the targets got through a 10 000/s flood faster (p99 3.3-4.7 ms
+    # against 5-18 ms) but the flood then drove the FIFO load on the housekeeping CPUs into RT throttling,
+    # which stopped the real-time emulator beside it in 2 of 6 runs (valve_failsafe): on a machine, the
+    # daemon's own FIFO helper threads there (docs/zenoh.md, "Ingress under a flood").
+    worker_priority: int = Field(
+        0, ge=0, le=95,
+        description="SCHED_FIFO priority of the companion's Zenoh runtime and network service threads; 0: "
+                    "SCHED_OTHER (a flood then cannot drive FIFO load, which an attacker controls)")
     ingress_budget_per_s: int = Field(
         20_000, ge=10, le=100_000,
         description="most messages per second one ingress worker (targets put, targets query, commands) turns "

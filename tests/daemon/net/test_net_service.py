@@ -303,8 +303,9 @@ def test_a_good_target_inside_a_flood_of_bad_ones_is_accepted_and_every_message_
     same key. At the old ingress budget (200/s, ring of 32) the worker turned 2 % of the flood over
     and the good target was dropped with the rest; at the default budget the worker turns over every
     message, so each bad one is refused and counted and the good one reaches submit_target.
-    At SCHED_FIFO 1 as in the companion (``priority``): at SCHED_OTHER, on a loaded machine, the
-    worker falls behind for longer than its ring holds and drops messages (2336 of 3001 once)."""
+    At SCHED_FIFO 1 (``priority``, the companion's ``zenoh.worker_priority`` option): at SCHED_OTHER,
+    on a loaded machine, the worker falls behind for longer than its ring holds and drops messages
+    (2336 of 3001 once), which is a figure of the machine, not of the service."""
     h = FakeHandle()
     cfg = make_cfg()  # the default budget
     n_bad, rate_hz = 3000, 10_000.0
