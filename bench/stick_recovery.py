@@ -13,9 +13,6 @@ Behaviour figures of the simulation, not of the machine's timing.
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
 from bench import BenchOptions, benchmark
@@ -23,54 +20,21 @@ from bench import BenchOptions, benchmark
 HOLD_S = 1.35
 
 
-def _run(cfg, variant, workdir: Path) -> dict:
-    import hal
-    from daemon.control.trajectory import rest_to_rest_duration_s
-    from daemon.runtime.daemon import Daemon
+def _run(cfg, variant) -> dict:
+    from daemon.experiments.stroke import run_moves, settle_moves
     from daemon.runtime.events import TickEvent
-    from daemon.runtime.script import ScriptRunner, load_script
-    from daemon.systemd.logging import get_logger
 
-    lim = cfg.axes["x"].limits
-    margin_m = cfg.targets.soft_limit_margin_m + 0.005
-    lo_m, hi_m = lim.soft_min_m + margin_m, lim.soft_max_m - margin_m
-    mid_m = 0.5 * (lo_m + hi_m)
-    moves = [{"x": hi_m, "y": mid_m + 0.02}, {"x": lo_m, "y": mid_m + 0.018}, {"x": lo_m + 0.002, "y": mid_m}]
-    text = '[[step]]\nt_s = 0.01\ncmd = "enable"\n'
-    t_s, prev, starts = 0.05, {"x": mid_m, "y": mid_m}, []
-    for k, mv in enumerate(moves):
-        text += f'[[step]]\nt_s = {t_s}\ncmd = "move"\nid = "m{k}"\npositions_m = {{ x = {mv["x"]}, y = {mv["y"]} }}\n'
-        starts.append(t_s)
-        t_s += max(rest_to_rest_duration_s(abs(mv[a] - prev[a]), lim.velocity_m_per_s, lim.accel_m_per_s2)
-                   for a in mv) + HOLD_S
-        prev = mv
-    starts.append(t_s)
-    path = workdir / f"{variant.name}.toml"
-    path.write_text(text)
-    backend = hal.open_backend("embedded", list(cfg.axes), {"plant_set": list(variant.plant_set)}, cfg.sample_period_s)
-    d = Daemon(cfg, backend)
-    d.open()
-    runner = ScriptRunner(load_script(path), d, get_logger("bench"))
-    try:
-        runner.arm()
-        runner.start()
-        d.start_loop(until_s=t_s)
-        d._thread.join(120)
-        rows, _, _ = d.loop.telemetry.read(0)
-        recs, _, _ = d.loop.events.drain(0)
-    finally:
-        runner.close()
-        d.close()
-    cols = d.loop.telemetry.columns
-    t = rows[:, cols.index("t_s")]
+    mid_m, moves = settle_moves(cfg)
+    run = run_moves(cfg, variant.plant_set, moves, {"x": mid_m, "y": mid_m}, HOLD_S)
+    recs, starts, t = run.events, run.starts_s, run.col("t_s")
     out = {"stops": 0, "in_position": 0, "faults": sum(1 for r in recs if r[0] == TickEvent.FAULT),
            "worst_time_to_in_position_ms": 0.0, "most_steps": 0, "worst_final_error_um": 0.0,
            "worst_hold_pp_counts": 0.0, "peak_rest_current_mA": 0.0}
     for ai, axis in enumerate(cfg.axes):
-        q_m = backend.calibration(axis).position_resolution_m
-        x = rows[:, cols.index(f"{axis}.position_m")]
-        v_d = rows[:, cols.index(f"{axis}.desired_velocity_m_per_s")]
-        i_A = rows[:, cols.index(f"{axis}.current_A")]
+        q_m = run.resolution_m[axis]
+        x = run.col(f"{axis}.position_m")
+        v_d = run.col(f"{axis}.desired_velocity_m_per_s")
+        i_A = run.col(f"{axis}.current_A")
         for k, mv in enumerate(moves):
             out["stops"] += 1
             w = np.nonzero((t >= starts[k]) & (t < starts[k + 1]))[0]
@@ -97,14 +61,15 @@ def _run(cfg, variant, workdir: Path) -> dict:
 def stick_recovery(opts: BenchOptions) -> dict:
     from daemon.config import load_config
     from daemon.control.certificate import plant_params_for
+    from daemon.systemd.logging import configure_logging
     from plant_emulator.variants import robustness_variants
 
+    configure_logging("warning")  # the runs' script steps are not figures
     result: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for label, sets in (("ramp", ()), ("off", ("axis_defaults.controller.breakaway_ramp_mA_per_s=0",))):
-            cfg = load_config(overrides=sets)
-            for variant in robustness_variants(plant_params_for(cfg)):
-                result[f"{variant.name}/{label}"] = _run(cfg, variant, Path(tmp))
+    for label, sets in (("ramp", ()), ("off", ("axis_defaults.controller.breakaway_ramp_mA_per_s=0",))):
+        cfg = load_config(overrides=sets)
+        for variant in robustness_variants(plant_params_for(cfg)):
+            result[f"{variant.name}/{label}"] = _run(cfg, variant)
     if not opts.as_json:
         print(f"{'variant/ramp':22s} {'in pos':>7s} {'t_in ms':>8s} {'steps':>6s} {'final um':>9s} "
               f"{'hold pp':>8s} {'i_rest mA':>9s} {'faults':>6s}")

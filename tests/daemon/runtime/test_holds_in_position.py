@@ -20,14 +20,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import hal
 from daemon.config import load_config
 from daemon.control.certificate import plant_params_for
-from daemon.control.trajectory import rest_to_rest_duration_s
-from daemon.runtime.daemon import Daemon
+from daemon.experiments.stroke import run_moves, settle_moves
 from daemon.runtime.events import TickEvent
-from daemon.runtime.script import ScriptRunner, load_script
-from daemon.systemd.logging import get_logger
 from plant_emulator.variants import robustness_variants
 
 pytestmark = pytest.mark.timeout(120)
@@ -40,55 +36,21 @@ MAX_HOLD_PP_COUNTS = 2
 MAX_STEPS = 25  # one-count steps from the end of the reference to IN_POSITION (measured <= 15)
 
 
-def _moves():
-    lim = CFG.axes["x"].limits
-    margin_m = CFG.targets.soft_limit_margin_m + 0.005
-    lo_m, hi_m = lim.soft_min_m + margin_m, lim.soft_max_m - margin_m
-    mid_m = 0.5 * (lo_m + hi_m)
-    return mid_m, [{"x": hi_m, "y": mid_m + 0.02}, {"x": lo_m, "y": mid_m + 0.018}, {"x": lo_m + 0.002, "y": mid_m}]
-
-
 @pytest.mark.parametrize("variant", VARIANTS, ids=[v.name for v in VARIANTS])
-def test_every_variant_comes_to_rest_in_position_and_holds(variant, tmp_path):
-    lim = CFG.axes["x"].limits
-    mid_m, moves = _moves()
-    text = '[[step]]\nt_s = 0.01\ncmd = "enable"\n'
-    t_s, prev, starts = 0.05, {"x": mid_m, "y": mid_m}, []
-    for k, mv in enumerate(moves):
-        text += f'[[step]]\nt_s = {t_s}\ncmd = "move"\nid = "m{k}"\npositions_m = {{ x = {mv["x"]}, y = {mv["y"]} }}\n'
-        starts.append(t_s)
-        t_s += max(rest_to_rest_duration_s(abs(mv[a] - prev[a]), lim.velocity_m_per_s, lim.accel_m_per_s2)
-                   for a in mv) + SETTLE_S + HOLD_AFTER_S
-        prev = mv
-    starts.append(t_s)
-    path = tmp_path / "moves.toml"
-    path.write_text(text)
-    backend = hal.create("embedded", list(CFG.axes), {"plant_set": list(variant.plant_set)}, CFG.sample_period_s)
-    d = Daemon(CFG, backend)
-    d.open()
-    runner = ScriptRunner(load_script(path), d, get_logger("test"))
-    try:
-        runner.arm()
-        runner.start()
-        d.start_loop(until_s=t_s)
-        d._thread.join(60)
-        rows, _, lost = d.loop.telemetry.read(0)
-        recs, _, _ = d.loop.events.drain(0)
-    finally:
-        runner.close()
-        d.close()
-    assert lost == 0 and all(r["ok"] for r in runner.results), runner.results
-    assert not [r for r in recs if r[0] == TickEvent.FAULT], f"{variant.name}: faulted"
-    cols = d.loop.telemetry.columns
-    t = rows[:, cols.index("t_s")]
+def test_every_variant_comes_to_rest_in_position_and_holds(variant):
+    mid_m, mv_list = settle_moves(CFG)
+    run = run_moves(CFG, variant.plant_set, mv_list, {"x": mid_m, "y": mid_m}, SETTLE_S + HOLD_AFTER_S)
+    assert run.lost == 0 and run.script_ok
+    assert not run.of_kind(TickEvent.FAULT), f"{variant.name}: faulted"
+    t, starts, recs = run.col("t_s"), run.starts_s, run.events
     tol_m = CFG.targets.in_position_tolerance_m
     for ai, (axis, cfg_axis) in enumerate(CFG.axes.items()):
-        q_m = backend.calibration(axis).position_resolution_m
-        x = rows[:, cols.index(f"{axis}.position_m")]
-        v_d = rows[:, cols.index(f"{axis}.desired_velocity_m_per_s")]
-        i_A = rows[:, cols.index(f"{axis}.current_A")]
+        q_m = run.resolution_m[axis]
+        x = run.col(f"{axis}.position_m")
+        v_d = run.col(f"{axis}.desired_velocity_m_per_s")
+        i_A = run.col(f"{axis}.current_A")
         cap_A = 0.9 * cfg_axis.safety.motion_current_mA * 1e-3
-        for k, mv in enumerate(moves):
+        for k, mv in enumerate(mv_list):
             where = f"{variant.name}: axis {axis}, move {k} to {mv[axis]:.4f} m"
             window = np.nonzero((t >= starts[k]) & (t < starts[k + 1]))[0]
             inpos = [r for r in recs if r[0] == TickEvent.AXIS_IN_POSITION and r[2] == ai
