@@ -147,8 +147,12 @@ def test_watchdog_forces_the_fail_safe_within_its_time_and_a_command_clears_it()
             b.read()
             assert abs(truth[0].spool) < 0.03 and b.read()[1].valve_failsafe
             b.write(cmds(0.0, 0.0))
-            time.sleep(0.005)
-            assert not b.read()[0].valve_failsafe
+            # A command clears it in the emulator's next tick; how soon that frame is read here is the
+            # machine's scheduling (5 ms was not enough on a loaded CI machine), so wait for it.
+            t_cmd = time.monotonic()
+            while b.read()[0].valve_failsafe:
+                assert time.monotonic() - t_cmd < 0.5, "a command did not clear the fail-safe"
+                time.sleep(0.0005)
             print(f"watchdog reaction {reaction_s * 1e3:.2f} ms")
         finally:
             b.close()

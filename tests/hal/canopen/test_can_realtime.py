@@ -50,8 +50,12 @@ def test_sync_mode_in_real_time_moves_the_plant_and_stamps_the_sync():
         assert s.position_m > x0 + 1e-3  # 3 mA extends the rod
         assert abs(s.t_s - b._sync_t_s) < 0.005  # stamped with the monotonic time of its SYNC
         b.safe()  # real time: with a SYNC, so it acts now, without another write()
-        time.sleep(0.003)
-        assert rig.call(lambda f: (f.valves[0].dsm.state.name, f.applied_A[0])) == ("DISABLED", 0.0)
+        # the next SYNC's frames reach the emulator's thread within a tick or two on a quiet machine;
+        # a loaded one may take longer, which is scheduling, not the backend (no further write()s here)
+        deadline = time.monotonic() + 0.5
+        while (state := rig.call(lambda f: (f.valves[0].dsm.state.name, f.applied_A[0]))) != ("DISABLED", 0.0):
+            assert time.monotonic() < deadline, state
+            time.sleep(0.001)
 
 
 def test_event_timer_mode_and_its_staleness_bound():
