@@ -12,6 +12,12 @@ Per hold, over its last ``WINDOW_S`` (the move ended at least 60 ms before, sett
 peak to peak in sensor counts, the valve current's peak to peak in mA, and the error at the hold's
 end (x - target) in counts. Pass: p-p <= 2 counts and <= 1 mA, final error <= 2 counts (50 um), in
 every hold of both axes. Figures, not asserts: they depend on the machine's load.
+
+The loop's stale time-out is 100 ms here, not the service's 20 ms (``STALE_TIMEOUT_S``): this run is
+about holds and limit cycles, and on the 2-core development VM the emulator process's samples
+stopped for 21 and 33 ms once in each ten-minute run on a quiet machine, which ended both in
+``sensor_stale`` 4-6 minutes in (2026-12-16). The tests whose subject is not staleness do the same
+(tests/support/hil.py). The longest sample gap of the run is printed.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ MAX_PP_COUNTS = 2.0
 MAX_PP_mA = 1.0
 MAX_FINAL_COUNTS = 2.0
 LO_M, HI_M = 0.08, 0.22
+STALE_TIMEOUT_S = 0.1  # the module docstring says why
 COUNT_M = 25e-6  # the position sensor's resolution (config/plant.toml [sensors])
 
 
@@ -51,11 +58,12 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
     from daemon.runtime.states import AxisState
     from daemon.runtime.telemetry import HEAD_PIN, axis_column
 
-    cfg = load_config()
+    cfg = load_config(overrides=[f"axis_defaults.safety.stale_timeout_s={STALE_TIMEOUT_S}"])
     kind = ControllerKind(kind_name)
     axes = list(cfg.axes)
     rng = random.Random(seed)
     cols = [HEAD_PIN["t_s"]] + [axis_column(i, f) for i in range(len(axes)) for f in ("position_m", "current_A")]
+    cols.append(axis_column(0, "observer_dt_s"))  # the interval between the samples a tick used
     chunks: list[np.ndarray] = []
     holds: list[tuple[float, float, dict[str, float]]] = []  # (t_end of move, t of next apply, target)
     refused: list[str] = []
@@ -135,11 +143,15 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
             "final_error_counts_max": float(a[2].max()), "final_error_counts_mean": float(a[2].mean()),
         }
     result = {"law": kind.value, "seconds": opts.seconds, "targets": len(holds) + 1, "refused": refused,
-              "faults": faults, "axes": per_axis,
+              "faults": faults, "axes": per_axis, "stale_timeout_s": STALE_TIMEOUT_S,
+              "run_s": float(t[-1] - t[0]) if t.size else 0.0,
+              "longest_sample_interval_s": float(data[:, -1].max()) if t.size else 0.0,
               "pass": all(0 < v["holds_passing"] == v["holds"] for v in per_axis.values()) and not faults}
     if not opts.as_json:
-        print(f"fish-hold {kind.value.upper()}, {opts.seconds:.0f} s real time, {len(holds) + 1} targets, "
-              f"faults {faults}, refused {len(refused)}: {'PASS' if result['pass'] else 'FAIL'}")
+        print(f"fish-hold {kind.value.upper()}, {result['run_s']:.0f} of {opts.seconds:.0f} s real time, "
+              f"{len(holds) + 1} targets, faults {faults}, refused {len(refused)}: "
+              f"{'PASS' if result['pass'] else 'FAIL'}; longest sample interval "
+              f"{result['longest_sample_interval_s'] * 1e3:.1f} ms (stale time-out {STALE_TIMEOUT_S * 1e3:.0f} ms)")
         for name, v in per_axis.items():
             if not v["holds"]:
                 print(f"  {name}: no hold to judge")
