@@ -192,6 +192,9 @@ class Controller(_Strict):
         2.0e-3, gt=0, le=1.0, description="the rod counts as stuck below this observed speed")
     breakaway_bleed_s: float = Field(
         0.01, gt=0, le=1.0, description="time constant of the breakaway ramp's bleed-off once the rod moves")
+    breakaway_give_up_s: float = Field(
+        0.2, gt=0, le=5.0, description="the breakaway ramp at its limit this long with the rod still: the fault "
+                                       "position_motion_mismatch (a frozen position sensor, or stuck beyond reach)")
     deadband_correction: Literal["error", "desired_velocity"] = Field(
         "error", description="i_c of eq. 34 on sgn(x_d - x) (the paper's), or i_th on sgn(v_d) while "
                              "|v_d| < design.threshold_velocity_m_per_s (daemon/control/controllers.py)")

@@ -20,7 +20,7 @@ def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
     """The breakaway ramp the config asks for (``[controller]`` ``breakaway_*``; off at rate 0)."""
     c = cfg.controller
     return StickRecovery(c.breakaway_ramp_mA_per_s * 1e-3, c.breakaway_max_mA * 1e-3, c.breakaway_engage_m,
-                         c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A)
+                         c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A, c.breakaway_give_up_s)
 
 
 class AxisControl:

@@ -29,6 +29,15 @@ for, and would wind up during every move):
   a stuck rod at a current the frozen-sensor check (``position_motion_mismatch``) reads as flow
   would trip it. The worst certified variant breaks away at 4.46 mA, under the 4.95 mA cap; a
   machine stickier than that stays stuck with a steady error, never faults.
+- It gives up, visibly. The ramp drives current into the band where the frozen-sensor check cannot
+  tell a stuck rod from a moving one (a rod on the nominal plant breaks away at ~2 mA, on the hot
+  oil's only at 4.46; the check counts flow beyond 5.5 mA). With a frozen position sensor the rod
+  reads still however it moves, so the ramp would climb to its limit and hold the valve open there:
+  a runaway the daemon does not see. So ``at_limit_s`` counts how long the ramp has been held at its
+  limit (``max_A`` or the cap) with the rod still; past ``give_up_s`` the supervision faults the axis
+  (``position_motion_mismatch``, daemon/runtime/safety.py): a stuck rod frees itself on the way up
+  (the worst certified variant within ~0.2 s), so a rod still at the limit is a frozen sensor or a
+  machine stickier than the ramp can free, and either needs a person.
 - Reset on every new target (a move in progress zeroes it), and on enable and fault reset
   (``AxisControl.start``). It runs only inside the control step, which the loop calls only while
   the axis is controlled (ENABLED, MOVING): it cannot act while the axis is disabled or faulted.
@@ -52,10 +61,17 @@ class StickRecovery:
     still_m_per_s: float = 2.0e-3  # the rod is still below this observed speed
     bleed_s: float = 0.01  # time constant of the bleed-off
     cap_A: float = float("inf")  # the total current the ramp never takes |i| past
+    give_up_s: float = 0.2  # at its limit this long with the rod still: the supervision's fault
     extra_A: float = 0.0  # the extra current of the last tick (state)
+    at_limit_s: float = 0.0  # how long the ramp has been held at its limit with the rod still (state)
 
     def reset(self) -> None:
         self.extra_A = 0.0
+        self.at_limit_s = 0.0
+
+    @property
+    def gave_up(self) -> bool:
+        return self.at_limit_s >= self.give_up_s
 
     def apply(self, i_A: float, error_m: float, ref_at_rest: bool, v_hat_m_per_s: float, dt_s: float) -> float:
         """The law's current ``i_A`` with the ramp added (and the ramp's state advanced one tick)."""
@@ -63,16 +79,18 @@ class StickRecovery:
             return i_A
         x = self.extra_A
         if not ref_at_rest:
-            self.extra_A = 0.0  # a move in progress: the next stop starts from nothing
+            self.extra_A = self.at_limit_s = 0.0  # a move in progress: the next stop starts from nothing
             return i_A
         if (error_m > 0.0 and x < 0.0) or (error_m < 0.0 and x > 0.0):
             x = 0.0  # the rod crossed the target: never push away from it
         e = error_m if error_m >= 0.0 else -error_m
         v = v_hat_m_per_s if v_hat_m_per_s >= 0.0 else -v_hat_m_per_s
+        stuck = False
         if e > self.engage_m:
             # Stuck: grow. Moving (a creep of a count through pre-sliding, or a slip): hold, so the
             # next stick starts from the level that last broke the rod away (no climb from zero).
             if v < self.still_m_per_s:
+                stuck = True
                 x += self.rate_A_per_s * dt_s if error_m > 0.0 else -self.rate_A_per_s * dt_s
                 if x > self.max_A:
                     x = self.max_A
@@ -89,5 +107,8 @@ class StickRecovery:
             room = -self.cap_A - i_A
             if x < room:
                 x = room if room < 0.0 else 0.0
+        # Held at its limit (the largest extra, or the cap) while still: the time the supervision judges.
+        at_limit = stuck and (x >= self.max_A or x <= -self.max_A or i_A + x >= self.cap_A or i_A + x <= -self.cap_A)
+        self.at_limit_s = self.at_limit_s + dt_s if at_limit else 0.0
         self.extra_A = x
         return i_A + x

@@ -66,6 +66,7 @@ NONFINITE_RAISED = 3.0      # the arithmetic of the control step or the write ra
 MISMATCH_FROZEN = 1.0             # b: the signed travel the valve's flow must have caused, in m
 MISMATCH_END_STOP_EXTENDED = 2.0  # b: the position the sensor reads, in m
 MISMATCH_END_STOP_RETRACTED = 3.0
+MISMATCH_RAMP_NO_MOTION = 4.0    # b: the extra current of the breakaway ramp, in A
 
 #: Stated bounds of ``position_motion_mismatch`` (derivation: daemon/runtime/safety.py, "Motion
 #: plausibility"; measured by tests/daemon/runtime/test_supervision_motion.py). Detection: from the valve current
@@ -100,6 +101,9 @@ def _pressure(a: float, b: float) -> str:
 
 
 def _mismatch(a: float, b: float) -> str:
+    if a == MISMATCH_RAMP_NO_MOTION:
+        return (f"the breakaway ramp held {b * 1e3:+.2f} mA extra at its limit with not one sensor count of "
+                f"motion (frozen position sensor, or a rod stuck beyond the ramp's reach)")
     if a == MISMATCH_FROZEN:
         return (f"not one sensor count of motion while the valve's flow must have moved the rod "
                 f"{b * 1e3:+.3f} mm (frozen position sensor or runaway)")

@@ -319,6 +319,9 @@ class AxisSafety:
                 return self._fault(_SATURATED, ctrl.current_A if ctrl.current_A > 0 else -ctrl.current_A, lasted)
         else:
             self.saturated_since_s = -1.0
+        stick = ctrl.stick
+        if stick.at_limit_s >= stick.give_up_s:  # daemon/control/stick_recovery.py: it gives up, visibly
+            return self._fault(_MISMATCH, F.MISMATCH_RAMP_NO_MOTION, stick.extra_A)
         return self.check_motion(s, ctrl.current_A)
 
     def check_motion(self, s: SensorSample, current_A: float) -> int:
