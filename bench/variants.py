@@ -10,8 +10,6 @@ back at the planning limits (daemon/experiments/stroke.py). docs/plant.md has th
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from bench import BenchOptions, benchmark
 
 
@@ -20,7 +18,7 @@ def variants(opts: BenchOptions) -> dict:
     from daemon.config import load_config
     from daemon.control.certificate import plant_params_for
     from daemon.control.controllers import ControllerKind
-    from daemon.control.gains import control_gains
+    from daemon.control.gains import control_gains, table_ii_pd
     from daemon.experiments.limit_cycle import certify
     from daemon.experiments.stroke import full_stroke
     from daemon.systemd.logging import configure_logging
@@ -31,9 +29,7 @@ def variants(opts: BenchOptions) -> dict:
     cfg = load_config()
     axis = cfg.axes["x"]
     pd = control_gains(axis, ControllerKind.PD, cfg.sample_period_s)
-    laws = {"table_ii_pd": replace(pd, k1_A_per_m=10.0, k2_A_per_m_per_s=0.110, velocity_ff_A_per_m_per_s=0.0,
-                                   accel_ff_A_per_m_per_s2=0.0, friction_ff_A_per_N=0.0, threshold_current_A=0.0,
-                                   deadband_on_error=True, rest_deadzone_m=0.0),
+    laws = {"table_ii_pd": table_ii_pd(axis, cfg.sample_period_s),
             "pd": pd, "afc": control_gains(axis, ControllerKind.AFC, cfg.sample_period_s)}
     out: dict = {}
     if not opts.as_json:

@@ -26,7 +26,7 @@ def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
 class AxisControl:
     __slots__ = ("name", "cfg", "head_area_m2", "rod_area_m2", "limits", "observer", "trajectory",
                  "controller", "gains", "t_s", "position_m", "error_m", "current_A", "force_N", "started",
-                 "open_loop", "stick", "period_s")
+                 "open_loop", "stick")
 
     def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
                  kind: ControllerKind | None = None) -> None:
@@ -42,7 +42,6 @@ class AxisControl:
         self.gains = {k: control_gains(cfg, k, sample_period_s) for k in ControllerKind}
         self.controller = TrackingController(self.gains[kind])
         self.stick = stick_recovery(cfg, self.gains[kind].rest_current_cap_A)
-        self.period_s = sample_period_s
         self.t_s = 0.0
         self.position_m = 0.0
         self.error_m = 0.0
@@ -163,5 +162,5 @@ class AxisControl:
                                     x, obs.velocity_m_per_s, obs.accel_m_per_s2, obs.coulomb_param_N)
         # A rod stuck short of the target by static friction: the breakaway ramp (stick_recovery).
         self.current_A = self.stick.apply(i, self.error_m, t_s >= traj.t_end_s, obs.velocity_m_per_s,
-                                          self.period_s)
+                                          obs.p.sample_period_s)
         return self.current_A

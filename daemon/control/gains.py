@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, TypedDict
 
 from daemon.config import AxisConfig
@@ -67,6 +67,16 @@ def design(axis: AxisConfig, sample_period_s: float) -> DesignedGains:
     mean_pow = math.fsum(s ** (d.friction_exponent - 1.0) for s in speeds) / len(speeds)
     k_fp = target_pole * axis.mechanics.mass_kg / (d.friction_exponent * mean_pow)  # eq. 14 solved for k
     return DesignedGains(k1, k2, k3, target_pole, k_fp, d.friction_exponent, d.threshold_velocity_m_per_s, mean_pow)
+
+
+def table_ii_pd(axis: AxisConfig, sample_period_s: float) -> ControlGains:
+    """Table II's PD: K1 = 1e4 mA/m, K2 = 110 mA/(m/s), plain eq. 35 (the config's limits; none of the
+    feed-forward, i_th or rest push the shipped laws add: the paper's observables are of its PD
+    without them, and the feed-forward removes the very lag that is measured)."""
+    return replace(control_gains(axis, ControllerKind.PD, sample_period_s),
+                   k1_A_per_m=10.0, k2_A_per_m_per_s=0.110, velocity_ff_A_per_m_per_s=0.0,
+                   accel_ff_A_per_m_per_s2=0.0, friction_ff_A_per_N=0.0, threshold_current_A=0.0,
+                   deadband_on_error=True, rest_deadzone_m=0.0)
 
 
 def control_gains(axis: AxisConfig, kind: ControllerKind, sample_period_s: float) -> ControlGains:

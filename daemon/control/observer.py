@@ -125,7 +125,7 @@ class CombinedObserver:
         else:
             # Ramp-invariant step over the measured interval (the finite difference over the true
             # interval, so a gap longer than max_dt_s still reads its mean speed).
-            keep = math.exp(r * math.log(1.0 - gain)) if gain < 1.0 else 0.0
+            keep = (1.0 - gain) ** r if gain < 1.0 else 0.0
             v = keep * self.velocity_m_per_s + (1.0 - keep) * (position_m - self.last_position_m) / interval
             # x_f as the nominal step would have left it with this v_hat (x - x_f = (1 - g) v/k_v),
             # so the next nominal step continues from here.
@@ -144,7 +144,7 @@ class CombinedObserver:
         if step > 1.0:
             step = 1.0
         elif not nominal and step > 0.0:
-            step = 1.0 - math.exp(r * math.log(1.0 - step))  # (1 - g dt0)**r: the same decay per second
+            step = 1.0 - (1.0 - step) ** r  # the same decay per second
         # z' = g*(F_a - a_hat*sgn v)*sgn v, Euler with the per-step gain g*dt capped at 1.
         self.z += step * (applied_force_N * sgn - a_hat * sgn * sgn)
         a_hat = self.z - p.friction_gain * speed_pow * speed

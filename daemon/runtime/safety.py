@@ -320,7 +320,7 @@ class AxisSafety:
         else:
             self.saturated_since_s = -1.0
         stick = ctrl.stick
-        if stick.at_limit_s >= stick.give_up_s:  # daemon/control/stick_recovery.py: it gives up, visibly
+        if stick.gave_up:  # daemon/control/stick_recovery.py: it gives up, visibly
             return self._fault(_MISMATCH, F.MISMATCH_RAMP_NO_MOTION, stick.extra_A)
         return self.check_motion(s, ctrl.current_A)
 

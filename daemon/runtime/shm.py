@@ -134,8 +134,31 @@ class _Segment:
                 pass
 
 
+# -- slotted segments: the mailbox and the event ring ----------------------------------------------
+# Both keep their geometry in the header words after the common three: bytes per slot, slots.
+_W_SLOT_BYTES, _W_SLOTS = 3, 4
+
+
+def _slotted(name: str, kind: int, n_words: int, create: bool, slots: int, slot_bytes: int,
+             min_slots: int) -> tuple[_Segment, int, int]:
+    """Create (with ``slots`` of ``slot_bytes``) or attach a slotted segment -> (segment, slots,
+    slot_bytes), the geometry read back from the header; an attached one shorter than its header
+    says is refused."""
+    if create and (slots < min_slots or slot_bytes < 16 or slot_bytes % 8):
+        raise ValueError(f"slots >= {min_slots} and slot_bytes a multiple of 8, at least 16")
+    seg = _Segment(name, kind, n_words, slots * slot_bytes if create else 0, create)
+    w = seg.words
+    if create:
+        w[_W_SLOT_BYTES], w[_W_SLOTS] = slot_bytes, slots
+    slot_bytes, slots = int(w[_W_SLOT_BYTES]), int(w[_W_SLOTS])
+    if not create and seg.shm.size < 8 * n_words + slot_bytes * slots:
+        seg.close()
+        raise ShmLayoutError(f"shared memory {name}: {seg.shm.size} bytes, less than its header says")
+    return seg, slots, slot_bytes
+
+
 # -- the bounded, lossless mailbox ------------------------------------------------------------------
-_Q_SLOT, _Q_N, _Q_HEAD, _Q_TAIL, _Q_REFUSED = 3, 4, 5, 6, 7
+_Q_HEAD, _Q_TAIL, _Q_REFUSED = 5, 6, 7
 _Q_WORDS = 8
 
 
@@ -144,17 +167,8 @@ class MessageQueue:
     producer, ``get`` from the one consumer; neither blocks nor allocates shared state."""
 
     def __init__(self, name: str, *, create: bool = False, slots: int = 32, slot_bytes: int = 65536) -> None:
-        if create and (slots < 1 or slot_bytes < 16 or slot_bytes % 8):
-            raise ValueError("slots >= 1 and slot_bytes a multiple of 8, at least 16")
-        seg = self._seg = _Segment(name, KIND_QUEUE, _Q_WORDS, slots * slot_bytes if create else 0, create)
-        w = seg.words
-        if create:
-            w[_Q_SLOT], w[_Q_N] = slot_bytes, slots
+        self._seg, self.slots, self.slot_bytes = _slotted(name, KIND_QUEUE, _Q_WORDS, create, slots, slot_bytes, 1)
         self.name = name
-        self.slot_bytes, self.slots = int(w[_Q_SLOT]), int(w[_Q_N])
-        if not create and seg.shm.size < 8 * _Q_WORDS + self.slot_bytes * self.slots:
-            seg.close()
-            raise ShmLayoutError(f"shared memory {name}: {seg.shm.size} bytes, less than its header says")
         self.max_message_bytes = self.slot_bytes - 8
 
     @property
@@ -199,7 +213,7 @@ class MessageQueue:
 
 
 # -- the lossy ring (events) ------------------------------------------------------------------------
-_R_SLOT, _R_N, _R_WRITTEN = 3, 4, 5
+_R_WRITTEN = 5
 _R_WORDS = 6
 
 
@@ -207,17 +221,8 @@ class MessageRing:
     """SPSC ring of byte messages; the writer overwrites the oldest, the reader counts its losses."""
 
     def __init__(self, name: str, *, create: bool = False, slots: int = 1024, slot_bytes: int = 4096) -> None:
-        if create and (slots < 2 or slot_bytes < 16 or slot_bytes % 8):
-            raise ValueError("slots >= 2 and slot_bytes a multiple of 8, at least 16")
-        seg = self._seg = _Segment(name, KIND_RING, _R_WORDS, slots * slot_bytes if create else 0, create)
-        w = seg.words
-        if create:
-            w[_R_SLOT], w[_R_N] = slot_bytes, slots
+        self._seg, self.slots, self.slot_bytes = _slotted(name, KIND_RING, _R_WORDS, create, slots, slot_bytes, 2)
         self.name = name
-        self.slot_bytes, self.slots = int(w[_R_SLOT]), int(w[_R_N])
-        if not create and seg.shm.size < 8 * _R_WORDS + self.slot_bytes * self.slots:
-            seg.close()
-            raise ShmLayoutError(f"shared memory {name}: {seg.shm.size} bytes, less than its header says")
         self.max_message_bytes = self.slot_bytes - 8
         self.lost = 0  # reader side: items overwritten before this reader copied them, exactly
 

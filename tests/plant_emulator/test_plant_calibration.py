@@ -17,14 +17,13 @@ parameter group; this file checks each row, on the plant of config/plant.toml:
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from daemon.config import load_config
 from daemon.control.controllers import ControllerKind
-from daemon.control.gains import control_gains
+from daemon.control.gains import table_ii_pd as gains_table_ii_pd
 from daemon.experiments.compare import run_one
 from daemon.experiments.limit_cycle import certify
 from plant_emulator.deadband import threshold_current_A
@@ -48,13 +47,7 @@ def cfg():
 
 
 def table_ii_pd(cfg):
-    """Table II's PD: K1 = 1e4 mA/m, K2 = 110 mA/(m/s), plain eq. 35 (the config's limits; none of the
-    feed-forward or i_th the shipped config adds since issue 14 item 3: the paper's observables are
-    of its PD without them, and the feed-forward removes the very lag that is measured)."""
-    return replace(control_gains(cfg.axes["x"], ControllerKind.PD, cfg.sample_period_s),
-                   k1_A_per_m=10.0, k2_A_per_m_per_s=0.110, velocity_ff_A_per_m_per_s=0.0,
-                   accel_ff_A_per_m_per_s2=0.0, friction_ff_A_per_N=0.0, threshold_current_A=0.0,
-                   deadband_on_error=True, rest_deadzone_m=0.0)
+    return gains_table_ii_pd(cfg.axes["x"], cfg.sample_period_s)
 
 
 def quasistatic_run(params, duration_s: float):

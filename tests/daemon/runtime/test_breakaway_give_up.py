@@ -77,8 +77,8 @@ def test_a_frozen_sensor_under_the_breakaway_ramp_faults_and_the_rod_stops_short
 @pytest.mark.parametrize("offset_m", [6.0e-5, -6.0e-5])
 def test_a_frozen_sensor_a_few_counts_short_does_not_leave_the_push_driving_the_rod(offset_m):
     """2-3 counts short, inside the ramp's engage distance: the push i_th + K1 e (2.4-2.7 mA) is on, which
-    moves the nominal rod (breakaway ~2 mA) under the frozen-sensor check's 5.5 mA: it creeps about
-    5 mm/s, unseen until the end-stop pattern at the stop. A latch of the push once the rod has read
+    moves the nominal rod (breakaway ~2 mA) under the frozen-sensor check's 5.5 mA: it creeps 3.6-5.5
+    mm/s (lockstep), unseen until the end-stop pattern at the stop. A latch of the push once the rod has read
     still for 0.1 s stopped it (0.4-0.7 mm), but made the seals_new variant's lap-free hold hunt by 4
     counts, so it is not shipped; this test says the hole is open until a fix passes both."""
     d, slot, travel_m, _ = _frozen_and_short(offset_m)
