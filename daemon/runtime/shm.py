@@ -157,19 +157,56 @@ def _slotted(name: str, kind: int, n_words: int, create: bool, slots: int, slot_
     return seg, slots, slot_bytes
 
 
+class _Slots:
+    """Message slots of a slotted segment: slot k holds one message, its length (8 bytes) first."""
+
+    _KIND = 0
+    _WORDS = 0
+    _MIN_SLOTS = 1
+    _WHAT = ""
+
+    def __init__(self, name: str, create: bool, slots: int, slot_bytes: int) -> None:
+        self._seg, self.slots, self.slot_bytes = _slotted(name, self._KIND, self._WORDS, create, slots, slot_bytes,
+                                                          self._MIN_SLOTS)
+        self.name = name
+        self.max_message_bytes = self.slot_bytes - 8
+
+    def _check(self, data: bytes) -> None:
+        if len(data) > self.max_message_bytes:
+            raise ValueError(f"message of {len(data)} bytes exceeds the {self._WHAT}'s {self.max_message_bytes}")
+
+    def _store(self, k: int, data: bytes) -> None:
+        """Message ``data`` (``_check``ed) into slot ``k``; the caller publishes it after."""
+        n = len(data)
+        buf = self._seg.buf
+        off = 8 * self._WORDS + (k % self.slots) * self.slot_bytes
+        _LEN.pack_into(buf, off, n)
+        buf[off + 8: off + 8 + n] = data
+
+    def _load(self, k: int) -> bytes:
+        """Slot ``k``'s message as it is now (a lossy reader validates it after)."""
+        buf = self._seg.buf
+        off = 8 * self._WORDS + (k % self.slots) * self.slot_bytes
+        n = min(max(_LEN.unpack_from(buf, off)[0], 0), self.max_message_bytes)
+        return bytes(buf[off + 8: off + 8 + n])
+
+    def close(self) -> None:
+        self._seg.close()
+
+
 # -- the bounded, lossless mailbox ------------------------------------------------------------------
 _Q_HEAD, _Q_TAIL, _Q_REFUSED = 5, 6, 7
 _Q_WORDS = 8
 
 
-class MessageQueue:
+class MessageQueue(_Slots):
     """Bounded SPSC queue of byte messages (each at most ``slot_bytes - 8``). ``put`` from the one
     producer, ``get`` from the one consumer; neither blocks nor allocates shared state."""
 
+    _KIND, _WORDS, _MIN_SLOTS, _WHAT = KIND_QUEUE, _Q_WORDS, 1, "queue"
+
     def __init__(self, name: str, *, create: bool = False, slots: int = 32, slot_bytes: int = 65536) -> None:
-        self._seg, self.slots, self.slot_bytes = _slotted(name, KIND_QUEUE, _Q_WORDS, create, slots, slot_bytes, 1)
-        self.name = name
-        self.max_message_bytes = self.slot_bytes - 8
+        super().__init__(name, create, slots, slot_bytes)
 
     @property
     def refused(self) -> int:
@@ -181,35 +218,24 @@ class MessageQueue:
         return int(w[_Q_HEAD] - w[_Q_TAIL])
 
     def put(self, data: bytes) -> bool:
-        n = len(data)
-        if n > self.max_message_bytes:
-            raise ValueError(f"message of {n} bytes exceeds the queue's {self.max_message_bytes}")
-        seg = self._seg
-        w = seg.words
+        self._check(data)
+        w = self._seg.words
         head = w[_Q_HEAD]
         if head - w[_Q_TAIL] >= self.slots:
             w[_Q_REFUSED] += 1
             return False
-        off = 8 * _Q_WORDS + (head % self.slots) * self.slot_bytes
-        _LEN.pack_into(seg.buf, off, n)
-        seg.buf[off + 8: off + 8 + n] = data
+        self._store(head, data)
         w[_Q_HEAD] = head + 1  # publish: after the bytes
         return True
 
     def get(self) -> bytes | None:
-        seg = self._seg
-        w = seg.words
+        w = self._seg.words
         tail = w[_Q_TAIL]
         if tail == w[_Q_HEAD]:
             return None
-        off = 8 * _Q_WORDS + (tail % self.slots) * self.slot_bytes
-        n = min(max(_LEN.unpack_from(seg.buf, off)[0], 0), self.max_message_bytes)
-        data = bytes(seg.buf[off + 8: off + 8 + n])
+        data = self._load(tail)
         w[_Q_TAIL] = tail + 1  # free the slot: after the copy
         return data
-
-    def close(self) -> None:
-        self._seg.close()
 
 
 # -- the lossy ring (events) ------------------------------------------------------------------------
@@ -217,13 +243,13 @@ _R_WRITTEN = 5
 _R_WORDS = 6
 
 
-class MessageRing:
+class MessageRing(_Slots):
     """SPSC ring of byte messages; the writer overwrites the oldest, the reader counts its losses."""
 
+    _KIND, _WORDS, _MIN_SLOTS, _WHAT = KIND_RING, _R_WORDS, 2, "ring"
+
     def __init__(self, name: str, *, create: bool = False, slots: int = 1024, slot_bytes: int = 4096) -> None:
-        self._seg, self.slots, self.slot_bytes = _slotted(name, KIND_RING, _R_WORDS, create, slots, slot_bytes, 2)
-        self.name = name
-        self.max_message_bytes = self.slot_bytes - 8
+        super().__init__(name, create, slots, slot_bytes)
         self.lost = 0  # reader side: items overwritten before this reader copied them, exactly
 
     @property
@@ -231,15 +257,10 @@ class MessageRing:
         return int(self._seg.words[_R_WRITTEN])
 
     def put(self, data: bytes) -> None:
-        n = len(data)
-        if n > self.max_message_bytes:
-            raise ValueError(f"message of {n} bytes exceeds the ring's {self.max_message_bytes}")
-        seg = self._seg
-        w = seg.words
+        self._check(data)
+        w = self._seg.words
         i = w[_R_WRITTEN]
-        off = 8 * _R_WORDS + (i % self.slots) * self.slot_bytes
-        _LEN.pack_into(seg.buf, off, n)
-        seg.buf[off + 8: off + 8 + n] = data
+        self._store(i, data)
         w[_R_WRITTEN] = i + 1  # publish: after the bytes
 
     def read(self, cursor: int, max_items: int | None = None) -> tuple[list[bytes], int, int]:
@@ -268,10 +289,4 @@ class MessageRing:
 
     def _copy(self, r: int) -> bytes:
         """Item ``r``'s bytes as they are now (possibly being overwritten: ``read`` validates)."""
-        buf = self._seg.buf
-        off = 8 * _R_WORDS + (r % self.slots) * self.slot_bytes
-        n = min(max(_LEN.unpack_from(buf, off)[0], 0), self.max_message_bytes)
-        return bytes(buf[off + 8: off + 8 + n])
-
-    def close(self) -> None:
-        self._seg.close()
+        return self._load(r)
