@@ -195,6 +195,19 @@ class Controller(_Strict):
     breakaway_give_up_s: float = Field(
         0.2, gt=0, le=5.0, description="the breakaway ramp at its limit this long with the rod still: the fault "
                                        "position_motion_mismatch (a frozen position sensor, or stuck beyond reach)")
+    # The rest guard (daemon/control/rest_guard.py): at rest within breakaway_engage_m, a current above
+    # rest_probe_current_mA held rest_verify_s with the reading unchanged is clamped to it until the
+    # sensor answers (a stuck rod springs back a count); then to the current the rod held still at.
+    rest_verify_s: float = Field(
+        0.03, ge=0, le=1.0, description="at rest, a current above rest_probe_current_mA held this long with the "
+                                        "position reading unchanged is probed; 0: off (a frozen sensor then "
+                                        "lets the rest push move the rod unseen)")
+    rest_reverify_s: float = Field(
+        1.0, gt=0, le=60.0, description="at rest, a current the rod has been seen to stick at is probed again "
+                                         "after this long with the reading unchanged (a sensor that froze later)")
+    rest_probe_current_mA: float = Field(
+        0.0, ge=0, le=1000.0, description="the current a probe holds: 0, the valve's null, where the commissioned "
+                                          "axis holds; any more creeps the cold oil's rod (0.25 mA: 0.03 mm/s)")
     deadband_correction: Literal["error", "desired_velocity"] = Field(
         "error", description="i_c of eq. 34 on sgn(x_d - x) (the paper's), or i_th on sgn(v_d) while "
                              "|v_d| < design.threshold_velocity_m_per_s (daemon/control/controllers.py)")
@@ -335,6 +348,12 @@ class AxisConfig(_Strict):
             errors.append(("controller.breakaway_max_mA",
                            f"must be below half of valve.rated_current_mA ({self.valve.rated_current_mA:g} mA): "
                            "the ramp overcomes static friction, more is no correction"))
+        if c.rest_verify_s > 0.0 and self.controller.threshold_current_mA > 0.0 \
+                and c.rest_probe_current_mA >= 0.5 * self.controller.threshold_current_mA:
+            errors.append(("controller.rest_probe_current_mA",
+                           f"must be below half of controller.threshold_current_mA "
+                           f"({self.controller.threshold_current_mA:g} mA): the probe holds a rod whose sensor may be "
+                           "frozen, so it must move no rod (cold oil breaks away at 0.4 x i_th)"))
         if self.design.design_move_m >= stroke:
             errors.append(("design.design_move_m", f"must be shorter than the stroke ({stroke:g} m)"))
         # Beyond the rated current the controller never commands: the motion check would be off.
@@ -597,6 +616,10 @@ class DaemonConfig(_Strict):
                                f"must be below axes.{name}.safety.following_error_m ({sf.following_error_m:g} m): "
                                "an axis outside the following-error window is not in position"))
             c, tol = ax.controller, self.targets.in_position_tolerance_m
+            if 0.0 < c.rest_verify_s < 5.0 * dt:
+                errors.append((f"{base}.controller.rest_verify_s",
+                               f"must be 0 (off) or at least 5 sample periods ({5.0 * dt:g} s): a push must have "
+                               "had time to move a free rod a count before it is probed"))
             if c.breakaway_ramp_mA_per_s > 0.0 and c.breakaway_engage_m >= tol:
                 errors.append((f"{base}.controller.breakaway_engage_m",
                                f"must be below targets.in_position_tolerance_m ({tol:g} m): the ramp must land "

@@ -11,6 +11,7 @@ from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
 from daemon.control.observer import CombinedObserver
+from daemon.control.rest_guard import RestGuard
 from daemon.control.stick_recovery import StickRecovery
 from daemon.control.trajectory import MoveLimits, Trajectory, plan_move, plan_stop
 from hal import SensorSample
@@ -23,13 +24,20 @@ def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
                          c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A, c.breakaway_give_up_s)
 
 
+def rest_guard(cfg: AxisConfig, in_position_tolerance_m: float) -> RestGuard:
+    """The at-rest probe the config asks for (``[controller]`` ``rest_verify_s``; off at 0)."""
+    c = cfg.controller
+    return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3, c.breakaway_engage_m,
+                     in_position_tolerance_m)
+
+
 class AxisControl:
     __slots__ = ("name", "cfg", "head_area_m2", "rod_area_m2", "limits", "observer", "trajectory",
                  "controller", "gains", "t_s", "position_m", "error_m", "current_A", "force_N", "started",
-                 "open_loop", "stick")
+                 "open_loop", "stick", "guard")
 
     def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
-                 kind: ControllerKind | None = None) -> None:
+                 kind: ControllerKind | None = None, in_position_tolerance_m: float = 1.0e-4) -> None:
         self.name = name
         self.cfg = cfg
         self.head_area_m2 = cfg.mechanics.head_area_m2
@@ -42,6 +50,7 @@ class AxisControl:
         self.gains = {k: control_gains(cfg, k, sample_period_s) for k in ControllerKind}
         self.controller = TrackingController(self.gains[kind])
         self.stick = stick_recovery(cfg, self.gains[kind].rest_current_cap_A)
+        self.guard = rest_guard(cfg, in_position_tolerance_m)
         self.t_s = 0.0
         self.position_m = 0.0
         self.error_m = 0.0
@@ -52,6 +61,11 @@ class AxisControl:
         #: test's open loop), or None. Set and cleared by the loop's OPEN_LOOP command.
         self.open_loop = None
 
+    def _reset_rest(self) -> None:
+        """What acts only at rest (the breakaway ramp, the rest guard's probe) starts again from nothing."""
+        self.stick.reset()
+        self.guard.reset()
+
     # -- commands (off the per-tick path, or once per accepted target) ------------------------------
     @property
     def kind(self) -> ControllerKind:
@@ -61,13 +75,13 @@ class AxisControl:
         """Switch control law. Bumpless enough: neither law has an integrator to wind up (the breakaway
         ramp, bounded and active only at rest, starts again from nothing)."""
         self.controller.gains = self.gains[kind]
-        self.stick.reset()
+        self._reset_rest()
 
     def set_gains(self, gains: ControlGains) -> None:
         """Run explicit gains (gain search, commissioning)."""
         self.gains[gains.kind] = gains
         self.controller.gains = gains
-        self.stick.reset()
+        self._reset_rest()
 
     def start(self, sample: SensorSample, t_s: float) -> None:
         """Initialise the observer on a valid sample and hold where the axis is."""
@@ -76,7 +90,7 @@ class AxisControl:
         self.trajectory.evaluate(t_s)
         self.position_m = sample.position_m
         self.t_s = t_s
-        self.stick.reset()
+        self._reset_rest()
         self.started = True
 
     def plan(self, target_m: float, t_s: float, duration_s: float | None = None,
@@ -94,13 +108,13 @@ class AxisControl:
     def follow(self, trajectory: Trajectory) -> None:
         """Switch the reference (a single reference swap: the tick sees the old or the new one)."""
         self.trajectory = trajectory
-        self.stick.reset()  # every new target starts without a breakaway ramp
+        self._reset_rest()  # every new target starts without a breakaway ramp
 
     def move_to(self, target_m: float, t_s: float, duration_s: float | None = None) -> Trajectory:
         """Plan and start; a rejected target raises and leaves the running move untouched."""
         new = self.plan(target_m, t_s, duration_s)
         self.trajectory = new
-        self.stick.reset()
+        self._reset_rest()
         return new
 
     def hold(self, t_s: float) -> None:
@@ -142,7 +156,7 @@ class AxisControl:
             i = src.current_at(t_s)
             lim = self.controller.gains.current_limit_A
             self.error_m = 0.0
-            self.stick.reset()
+            self._reset_rest()
             self.current_A = lim if i > lim else -lim if i < -lim else i
             return self.current_A
         traj = self.trajectory
@@ -161,6 +175,11 @@ class AxisControl:
         i = self.controller.compute(traj.position_m, traj.velocity_m_per_s, traj.accel_m_per_s2,
                                     x, obs.velocity_m_per_s, obs.accel_m_per_s2, obs.coulomb_param_N)
         # A rod stuck short of the target by static friction: the breakaway ramp (stick_recovery).
-        self.current_A = self.stick.apply(i, self.error_m, t_s >= traj.t_end_s, obs.velocity_m_per_s,
-                                          obs.p.sample_period_s)
+        at_rest = t_s >= traj.t_end_s
+        dt = obs.p.sample_period_s
+        i = self.stick.apply(i, self.error_m, at_rest, obs.velocity_m_per_s, dt)
+        # No current that could move the rod held at rest unless the sensor shows it alive (rest_guard).
+        self.current_A = self.guard.apply(i, self.error_m, sample.position_m, at_rest, dt)
+        if self.guard.clamped:
+            self.stick.reset()  # the ramp does not climb (or count towards its give-up) under the clamp
         return self.current_A

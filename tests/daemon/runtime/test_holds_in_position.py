@@ -31,7 +31,11 @@ pytestmark = pytest.mark.timeout(120)
 CFG = load_config()
 VARIANTS = robustness_variants(plant_params_for(CFG))
 HOLD_AFTER_S = 1.0  # the rod must stay in position this long after IN_POSITION
-SETTLE_S = 0.35  # the longest measured time to in-position is 0.18 s (oil_60C)
+# The longest measured time to in-position is 0.66 s (oil_60C, y, the 18 mm move back). The plant redraws
+# its static friction (4 % 1-sigma) at every reversal, and a +2-3 sigma draw puts the hot oil's retracting
+# breakaway (4.46 mA nominal) at the ramp's 4.95 mA cap: the rod then frees itself a count per ~50 ms.
+# Which draw a stop gets depends on every reversal before it (the rest guard's probe twitch is one).
+SETTLE_S = 0.8
 MAX_HOLD_PP_COUNTS = 2
 MAX_STEPS = 25  # one-count steps from the end of the reference to IN_POSITION (measured <= 15)
 

@@ -274,3 +274,46 @@ def test_frozen_position_sensor_faults_before_the_rod_runs_away(rig, axis, sign,
     assert (x_end - x_frozen) * sign > 0.0
     # Safe output: no axis controlled (the machine's axes stop together).
     assert all(a["state"] in ("FAULT", "DISABLED") for a in _status(d)["axes"].values())
+
+
+CREEP_CASES = [("x", +1), ("y", -1)]
+CREEP_STEP_M = 60e-6  # 2.4 counts: inside the breakaway ramp's 3 counts, where only the rest guard acts
+CREEP_BOUND_M = 1.0e-3
+
+
+@pytest.mark.parametrize("axis,sign", CREEP_CASES, ids=[f"{a}-{'neg' if s < 0 else 'pos'}" for a, s in CREEP_CASES])
+def test_a_sensor_frozen_a_few_counts_short_at_rest_leaves_the_valve_at_its_null(rig, axis, sign):
+    """The rest push (i_th + K1 e, ~2.5 mA) under the 5.5 mA the frozen-sensor check counts from: with the
+    sensor frozen it drove the rod unseen (5.5 mm/s, nominal plant). The rest guard probes at the valve's
+    null after 30 ms with the reading unchanged and, with no answer, stays there: the true rod stops
+    within CREEP_BOUND_M and the valve carries 0 mA (TRUTH frames). No fault: the daemon cannot tell this
+    from a rod that did not spring back."""
+    d = rig.d
+    _ready_at_start(rig)
+    k = AXES.index(axis)
+    t_inject = rig.fault("stuck", axis)
+    time.sleep(0.03)
+    x_read = _status(d)["axes"][axis]["position_m"]  # the frozen reading
+    tid = f"creep-{axis}-{sign}-{time.monotonic_ns()}"
+    r = d.request("move", id=tid, positions_m={axis: x_read + sign * CREEP_STEP_M})
+    assert r["ok"], r
+    deadline = time.monotonic() + 10.0
+    while True:  # 1.5 s of plant time after the injection
+        frames = rig.tap.since(t_inject)
+        if frames and frames[-1][0] >= frames[0][0] + 1.5:
+            break
+        assert time.monotonic() < deadline, "TRUTH frames stopped"
+        time.sleep(0.05)
+    x0 = frames[0][2][k][0]
+    travel_m = max(abs(fr[2][k][0] - x0) for fr in frames)
+    tail = [fr for fr in frames if fr[0] >= frames[-1][0] - 0.5]
+    tail_A = max(abs(fr[2][k][1]) for fr in tail)
+    tail_m = max(fr[2][k][0] for fr in tail) - min(fr[2][k][0] for fr in tail)
+    st = _status(d)
+    print(f"\nfrozen {sign * CREEP_STEP_M * 1e6:+.0f} um short at rest [{rig.name} {axis}]: true-rod travel "
+          f"{travel_m * 1e3:.2f} mm (bound {CREEP_BOUND_M * 1e3:.0f} mm), valve {tail_A * 1e3:.2f} mA over the "
+          f"last 0.5 s, state {st['axes'][axis]['state']}")
+    assert travel_m <= CREEP_BOUND_M
+    assert tail_A == 0.0, "the valve is still driven"
+    assert tail_m <= 2.0e-5, "the true rod is still moving"
+    assert st["axes"][axis]["state"] != "FAULT", st["faults"]
