@@ -318,7 +318,9 @@ def format_target_event(tid: str, ev: dict) -> str:
                 head += "; " + "; ".join(parts)
         return head
     if ev.get("kind") == "aborted":
-        return f"target {tid} aborted: {data.get('reason', data)}"
+        err = data.get("error_m")  # not_settled: how far the axis is from the target
+        where = f" (axis {ev.get('axis')} {_si('error_m', err)} from the target)" if isinstance(err, float) else ""
+        return f"target {tid} aborted: {data.get('reason', data)}{where}"
     return f"target {tid}: fault on axis {ev.get('axis')}: {data.get('message') or data}"
 
 

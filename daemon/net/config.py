@@ -97,3 +97,9 @@ class TargetPolicy(_Strict):
     # Checked against each axis's following-error window in DaemonConfig.
     in_position_tolerance_m: float = Field(2.0e-4, gt=0, le=0.01)
     in_position_settle_s: float = Field(0.02, ge=0, le=10.0)
+    # An axis that does not come in position (stuck beyond what the breakaway ramp frees, or the ramp
+    # off) would leave its target open for ever and the vision computer waiting: after this long from
+    # the reference's end the target is aborted ``not_settled`` with the axis's error; the axis holds on.
+    in_position_timeout_s: float = Field(
+        2.0, ge=0, le=600.0, description="the reference ended this long ago and an axis is not in position: the "
+                                         "target is aborted (not_settled); 0: wait for ever")

@@ -20,7 +20,7 @@ class TickEvent(enum.IntEnum):
     LATE = 4           # serial: the tick got a planned move after its start time; not applied
     AXIS_IN_POSITION = 5  # serial, axis, a = final error m, b = settle time s, c = peak following error m
     IN_POSITION = 6    # serial: every axis of the target is in position (a = time from apply, s)
-    ABORTED = 7        # serial, code = AbortReason
+    ABORTED = 7        # serial, code = AbortReason (NOT_SETTLED: a = the axis's error, m)
     RESET = 8          # axis, code = 1 when the axis left FAULT, 0 when the fault persists
     COMMAND = 9        # code = command kind, axis, a = 1 ok / 0 refused
 
@@ -30,6 +30,7 @@ class AbortReason(enum.IntEnum):
     DISABLED = 2
     FAULT = 3
     STOPPING = 4
+    NOT_SETTLED = 5  # the reference ended targets.in_position_timeout_s ago and the axis is not in position
 
 
 class EventRing:

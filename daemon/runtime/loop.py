@@ -69,6 +69,7 @@ _NONFINITE = int(FaultCode.CONTROL_NONFINITE)
 _INF = math.inf
 _HAL_DEVICE = int(FaultCode.HAL_DEVICE)
 _ABORT_FAULT = int(AbortReason.FAULT)
+_ABORT_NOT_SETTLED = int(AbortReason.NOT_SETTLED)
 
 
 #: How long after its start time a planned move may still be taken (see ``_apply_move``).
@@ -129,6 +130,7 @@ class ControlLoop:
         self.pending_move: ApplyMove | None = None
         self.in_position_tol_m = cfg.targets.in_position_tolerance_m
         self.in_position_settle_s = cfg.targets.in_position_settle_s
+        self.in_position_timeout_s = cfg.targets.in_position_timeout_s
         self.startup_timeout_s = cfg.loop.startup_timeout_s
         self.overrun_limit = cfg.loop.overrun_streak_limit
         self.overrun_streak = 0
@@ -152,9 +154,9 @@ class ControlLoop:
             slot.state = state
             self.events.record(_EV_STATE, t_s, slot.index, state)
 
-    def _abort_target(self, slot: AxisSlot, reason: int, t_s: float) -> None:
+    def _abort_target(self, slot: AxisSlot, reason: int, t_s: float, error_m: float = 0.0) -> None:
         if slot.serial and not slot.in_position:
-            self.events.record(_EV_ABORTED, t_s, slot.index, reason, slot.serial)
+            self.events.record(_EV_ABORTED, t_s, slot.index, reason, slot.serial, error_m)
             if slot.serial == self.active_serial:
                 self.active_serial = 0
         slot.serial = 0
@@ -330,6 +332,9 @@ class ControlLoop:
                                    t_s - slot.ctrl.trajectory.t_end_s, slot.peak_error_m)
         else:
             slot.settle_since_s = -1.0
+            # Not in position this long after the reference ended: say so (the axis holds on).
+            if 0.0 < self.in_position_timeout_s <= t_s - slot.ctrl.trajectory.t_end_s:
+                self._abort_target(slot, _ABORT_NOT_SETTLED, t_s, err)
 
     def _check_target_done(self, t_s: float) -> None:
         serial = self.active_serial

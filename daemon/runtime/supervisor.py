@@ -99,7 +99,10 @@ class Supervisor:
                 ids.pop(serial, None)
             elif kind == TickEvent.ABORTED:
                 self._in_pos.pop(serial, None)
-                self.dispatch(Event("aborted", t_s, tid, ax, {"reason": AbortReason(code).name.lower()}))
+                why: dict[str, object] = {"reason": AbortReason(code).name.lower()}
+                if code == AbortReason.NOT_SETTLED:
+                    why["error_m"] = a  # measured minus target, when it gave up waiting
+                self.dispatch(Event("aborted", t_s, tid, ax, why))
             elif kind == TickEvent.RESET:
                 self.dispatch(Event("reset", t_s, None, ax, {"cleared": bool(code)}))
             elif kind == TickEvent.LATE:
