@@ -8,6 +8,7 @@ import pytest
 from daemon.config import load_config
 from daemon.control.axis import rest_guard
 from daemon.control.rest_guard import RestGuard
+from tests.support.config_refusal import assert_refused
 
 DT = 1e-3
 Q = 25e-6
@@ -87,11 +88,7 @@ def test_off_at_zero():
     (["axis_defaults.controller.rest_reverify_s=0"], "axes.x.controller.rest_reverify_s"),
 ])
 def test_a_guard_config_whose_probe_could_move_the_rod_or_comes_too_early_is_refused(sets, path):
-    from daemon.config import ConfigError
-
-    with pytest.raises(ConfigError) as info:
-        load_config(overrides=sets)
-    assert any(p == path for p, _ in info.value.errors), info.value.errors
+    assert_refused(sets, path)
 
 
 def test_every_reset_of_the_axis_forgets_the_probe():

@@ -12,6 +12,7 @@ from daemon.config import load_config
 from daemon.control.axis import AxisControl
 from daemon.control.stick_recovery import StickRecovery
 from hal import SensorSample
+from tests.support.config_refusal import assert_refused
 
 DT = 1e-3
 CFG = load_config()
@@ -112,8 +113,4 @@ def test_the_axis_resets_it_on_enable_new_target_and_law_switch():
     (["axis_defaults.controller.breakaway_bleed_s=0"], "axes.x.controller.breakaway_bleed_s"),
 ])
 def test_a_ramp_config_that_could_not_land_in_position_or_is_no_correction_is_refused(sets, path):
-    from daemon.config import ConfigError
-
-    with pytest.raises(ConfigError) as info:
-        load_config(overrides=sets)
-    assert any(p == path for p, _ in info.value.errors), info.value.errors
+    assert_refused(sets, path)

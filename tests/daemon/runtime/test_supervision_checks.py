@@ -23,6 +23,7 @@ from daemon.runtime.safety import AxisSafety
 from daemon.runtime.states import AxisState
 from hal import AxisCalibration, SensorSample
 from tests.daemon.runtime.test_runtime_loop import Tampering, enabled
+from tests.support.config_refusal import assert_refused
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -264,8 +265,4 @@ def test_reset_needs_fresh_samples_and_pressures_in_range_for_the_filter_time(cf
     (["axis_defaults.safety.end_stop_pattern_time_s=nan"], "axes.x.safety.end_stop_pattern_time_s"),
 ])
 def test_a_config_that_would_switch_the_motion_check_off_is_refused(sets, path):
-    from daemon.config import ConfigError
-
-    with pytest.raises(ConfigError) as exc:
-        load_config(None, sets)
-    assert path in {p for p, _ in exc.value.errors}, exc.value.errors
+    assert_refused(sets, path)
