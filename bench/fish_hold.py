@@ -118,6 +118,7 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
     for i, name in enumerate(axes):
         x, cur = data[:, 1 + 2 * i], data[:, 2 + 2 * i]
         pp_c, pp_mA, fin_c = [], [], []
+        failing: list[dict[str, float]] = []  # what a failed hold's window held, to say why
         skipped = 0
         for t_end, t_next, tgt in holds:
             lo = t_next - WINDOW_S
@@ -131,6 +132,11 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
             pp_c.append((x[m].max() - x[m].min()) / COUNT_M)
             pp_mA.append((cur[m].max() - cur[m].min()) * 1e3)
             fin_c.append(abs(x[m][-1] - tgt[name]) / COUNT_M)
+            if (pp_c[-1] > MAX_PP_COUNTS + 1e-6 or pp_mA[-1] > MAX_PP_mA or fin_c[-1] > MAX_FINAL_COUNTS + 1e-6) \
+                    and len(failing) < 5:
+                failing.append({"t_s": float(lo), "pp_counts": pp_c[-1], "pp_mA": pp_mA[-1], "final_counts": fin_c[-1],
+                                "i_min_mA": float(cur[m].min() * 1e3), "i_max_mA": float(cur[m].max() * 1e3),
+                                "ticks_at_0_mA": int(np.count_nonzero(cur[m] == 0.0))})
         if not pp_c:
             per_axis[name] = {"holds": 0, "skipped": skipped, "holds_passing": 0}
             continue
@@ -141,6 +147,7 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
             "pp_counts_max": float(a[0].max()), "pp_counts_p99": float(np.percentile(a[0], 99)),
             "pp_mA_max": float(a[1].max()), "pp_mA_p99": float(np.percentile(a[1], 99)),
             "final_error_counts_max": float(a[2].max()), "final_error_counts_mean": float(a[2].mean()),
+            "failing": failing,
         }
     result = {"law": kind.value, "seconds": opts.seconds, "targets": len(holds) + 1, "refused": refused,
               "faults": faults, "axes": per_axis, "stale_timeout_s": STALE_TIMEOUT_S,
@@ -160,6 +167,10 @@ def fish_hold(kind_name: str, opts: BenchOptions, hal_name: str = "emulator", se
                   f"counts (p99 {v['pp_counts_p99']:.0f}), current p-p max {v['pp_mA_max']:.2f} mA "
                   f"(p99 {v['pp_mA_p99']:.2f}); final error max {v['final_error_counts_max']:.0f} counts "
                   f"(mean {v['final_error_counts_mean']:.2f})", flush=True)
+            for f in v["failing"]:
+                print(f"    failed at t {f['t_s']:.2f} s: p-p {f['pp_counts']:.0f} counts, {f['pp_mA']:.2f} mA "
+                      f"(current {f['i_min_mA']:.2f}..{f['i_max_mA']:.2f} mA; {f['ticks_at_0_mA']} ticks at "
+                      f"exactly 0 mA, where the rest guard probes), final {f['final_counts']:.0f} counts")
     return result
 
 

@@ -3,42 +3,41 @@
 Why. At rest, short of the target, the law pushes: i_th + K1 e (the rest push, ``controllers``) and,
 beyond 3 counts, the breakaway ramp (``stick_recovery``). Where the rod is stuck that current does
 nothing; where it is not, the rod moves and the sensor counts. With a *frozen* position sensor the
-reading stands still whatever the rod does, so the push stays on: 2.4-2.7 mA at 2-3 counts short,
+reading stands still whatever the rod does, so the push stays on: 2.2-2.7 mA at 1-3 counts short,
 above the nominal rod's breakaway (1.95 / 2.13 mA) and far above the cold oil's (0.81 / 0.87 mA), and
-the true rod creeps unseen (3.6-5.5 mm/s on the nominal plant, lockstep) towards the end stop. The
+the true rod creeps unseen (5.5 mm/s on the nominal plant, lockstep: 11 mm in 2 s) towards the end stop. The
 supervision's frozen-sensor check cannot see it: it counts flow only beyond ``motion_current_mA``
 (5.5 mA), below which a rod held by static friction on the stickiest certified machine passes the
 valve's flow to leakage instead (``daemon/runtime/safety.py``). Below 5.5 mA nothing but the sensor
 tells a stuck rod from a sliding one, so the sensor must be made to tell.
 
-What it does. A probe, once per stop:
+What it does. A probe of the sensor, made from the valve:
 
 - While the reference is at rest, the error within the breakaway ramp's engage distance (the ramp
   beyond it has its own give-up, ``stick_recovery``), and the current above ``probe_A``, it times how
   long the reading has not changed (bit for bit: a frozen sensor repeats its value exactly; a live
   one changes by at least a count when the rod moves one).
-- After ``verify_s`` with no change, it *probes*: the current is clamped to ``probe_A`` (0.5 mA:
-  below the breakaway of every machine the gains are certified for, the cold oil's 0.81 mA the
-  lowest, so it moves no rod). A rod stuck by static friction then springs back on its pre-sliding
-  elasticity (the seals' and guideways' bristles, 1-2 counts on the new seals): the reading changes,
-  and that answer proves the sensor alive *and* the rod stuck at the current it held over the still
-  time. The push comes back, clamped to ``PROVEN_FRACTION`` of the least of that current
-  (``proven_A``: a rod that crept less than a count in the still time was within hundredths of a
-  milliampere of its breakaway, so 10 % less holds it for certain, even if the sensor froze later),
-  and no further probe is made in this stop (the current never exceeds a level the rod is proven
-  to stick at, so there is nothing left to prove: no hunting).
-- No answer: the clamp stays. Either the sensor is frozen (the rod cannot move at ``probe_A``: the
-  creep is stopped after ``verify_s``, at most ~0.3 mm) or a live sensor on a rod that did not spring
-  back a count (it stays where it is, inside the tolerance). The next move finds out which: a frozen
-  sensor trips the motion checks at once.
-- Beyond ``release_m`` (the in-position tolerance) the probe is ended and the law and the ramp act
-  unclamped: the error is real, not a probe's relaxation. A new target, enable, reset or law change
-  (``reset``) forgets everything.
+- After ``verify_s`` with no change, it *probes*: the current is held at ``probe_A`` (0 mA, the
+  valve's null, where the commissioned axis holds; any current moves the cold oil's LuGre rod: 0.03
+  mm/s at 0.25 mA, 0.65 mm/s at 0.5 mA) until the reading changes. A rod stuck by static friction
+  springs back on its pre-sliding elasticity (the seals' and guideways' bristles, 1-2 counts on the
+  new seals): the reading changes, and that answer proves the sensor alive and the rod stuck at the
+  least current it held over the still time (``proven_A``). The law then acts again, unclamped.
+- Probed again: a current above the proven level after ``verify_s`` with the reading unchanged (it
+  has not been seen to leave the rod stuck), one at or below it after ``reverify_s`` (1 s), so a
+  sensor that freezes later, while the push holds a stuck rod, is found too.
+- No answer: the probe holds. Either the sensor is frozen (the rod cannot move at the null: the creep
+  is stopped after ``verify_s``, 0.2 mm on the nominal plant, 0.5 mm on cold oil) or a live sensor on
+  a rod that did not spring back a count (it stays where it is, inside the tolerance). The next move
+  finds out which: a frozen sensor trips the motion checks at once.
+- Beyond ``release_m`` (the in-position tolerance) no probe is made or held: the error is real.
+  A new target, enable, reset or law change (``reset``) forgets everything.
 
-The cost: on a sticky machine one twitch of 1-2 counts, about ``verify_s`` after the rod stops
-short; on the nominal and cold-oil machines nothing (the push frees the rod within ms, and within one
-count the law's current is below ``probe_A``). Outside the linear certificate: it acts only at rest,
-short of the target, on a current that is not the small-signal loop's.
+The cost: on a sticky machine one twitch of 1-2 counts after the rod stops short, and one a second
+while the push holds it; on the nominal machine now and then a current step when a probe lets the
+rod spring back past the rest push's re-arm distance (3 of 1560 judged holds over 1 mA in a
+ten-minute real-time AFC run, none in the PD's). Outside the linear certificate: it acts only at
+rest, short of the target, on a current that is not the small-signal loop's.
 
 Per tick: a few float compares; no allocation (plain float state, slots).
 """
@@ -49,10 +48,6 @@ from dataclasses import dataclass
 
 _INF = float("inf")
 _EPS_S = 1e-9  # a sum of sample periods in float falls short of a whole time by ~1e-18 s per sample
-#: The proven level is this fraction of the least current the rod held still at: a rod that crept by
-#: less than a count over the still time (slower than 25 um / 50 ms) was within a few hundredths of a
-#: milliampere of its breakaway, so 10 % less (~0.25 mA) holds it stuck for certain.
-PROVEN_FRACTION = 0.9
 
 
 @dataclass(slots=True)
