@@ -409,7 +409,10 @@ class Daemon:
             c = s.ctrl
             axes[s.name] = {"state": AxisState(s.state).name, "position_m": c.position_m,
                             "desired_position_m": c.trajectory.position_m, "current_mA": s.command.current_A * 1e3,
-                            "controller": c.kind.value, "target_id": self.target_ids.get(s.serial)}
+                            "controller": c.kind.value, "target_id": self.target_ids.get(s.serial),
+                            # The valve held at its null until the position reading changes (rest_guard):
+                            # true for long means a rod that did not spring back, or a frozen sensor.
+                            "rest_probe": c.guard.probing}
         return {
             "machine": self.machine, "state": machine_state(states).name, "running": self.loop_alive,
             "lockstep": self.lockstep, "t_s": loop.t_s, "axes": axes, "faults": self.active_faults(),

@@ -114,6 +114,7 @@ def test_a_frozen_sensor_a_few_counts_short_does_not_leave_the_push_driving_the_
               f"{travel_m * 1e3:.2f} mm in 2 s, current after the probe {late_peak_A * 1e3:.2f} mA, "
               f"state {AxisState(slot.state).name}")
         assert late_peak_A <= probe_A + 1e-12, "the push is still on after the probe"
+        assert d.status()["axes"][slot.name]["rest_probe"] is True  # what a technician sees
         assert travel_m <= REST_CREEP_BOUND_M
         assert last_s_m <= 2.0e-5, f"still creeping: {last_s_m * 1e6:.0f} um in the last second"
         assert slot.state != AxisState.FAULT
