@@ -24,9 +24,16 @@ def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
                          c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A, c.breakaway_give_up_s)
 
 
+_INF = float("inf")
+
+
 def rest_guard(cfg: AxisConfig, in_position_tolerance_m: float) -> RestGuard:
     """The at-rest probe the config asks for (``[controller]`` ``rest_verify_s``; off at 0)."""
     c = cfg.controller
+    if c.breakaway_ramp_mA_per_s <= 0.0:
+        # No ramp, so no ramp give-up beyond its engage distance: the guard covers every error at rest
+        # (else a frozen sensor 4-16 counts short left i_th + K1 e, 2.9-5.4 mA, driving the rod unseen).
+        return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3, _INF, _INF)
     return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3, c.breakaway_engage_m,
                      in_position_tolerance_m)
 

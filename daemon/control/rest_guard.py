@@ -31,6 +31,8 @@ What it does. A probe of the sensor, made from the valve:
   a rod that did not spring back a count (it stays where it is, inside the tolerance). The next move
   finds out which: a frozen sensor trips the motion checks at once.
 - Beyond ``release_m`` (the in-position tolerance) no probe is made or held: the error is real.
+  With the breakaway ramp off there is no ramp give-up beyond 3 counts, so ``engage_m`` and
+  ``release_m`` are infinite (``daemon.control.axis.rest_guard``): every error at rest is covered.
   A new target, enable, reset or law change (``reset``) forgets everything.
 
 The cost: on a sticky machine one twitch of 1-2 counts after the rod stops short, and one a second

@@ -76,6 +76,14 @@ def test_it_stays_out_of_moves_the_ramps_domain_and_errors_beyond_the_tolerance(
     assert g.proven_A < 0.0 and not g.probing and g.still_s == 0.0
 
 
+def test_with_the_breakaway_ramp_off_it_covers_every_error_at_rest():
+    cfg = load_config(overrides=["axis_defaults.controller.breakaway_ramp_mA_per_s=0"])
+    g = rest_guard(cfg.axes["x"], cfg.targets.in_position_tolerance_m)
+    assert g.engage_m == float("inf") and g.release_m == float("inf")
+    out = _run(g, 100, e_m=0.3e-3)  # 12 counts short: no ramp would give up here
+    assert out[-1] == 0.0 and g.probing
+
+
 def test_off_at_zero():
     g = RestGuard(verify_s=0.0)
     assert set(_run(g, 5000)) == {PUSH_A}

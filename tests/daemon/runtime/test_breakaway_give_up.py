@@ -122,6 +122,29 @@ def test_a_frozen_sensor_a_few_counts_short_does_not_leave_the_push_driving_the_
         d.close()
 
 
+#: With the ramp off the push can be anything up to the frozen-sensor check's 5.5 mA (0.42 mm short):
+#: at ~28 mm/s (nominal) to ~38 mm/s (cold oil) for rest_verify_s, plus the move to the frozen target.
+#: Measured at most 1.87 mm (cold oil, 0.4 mm short).
+REST_CREEP_RAMP_OFF_BOUND_M = 3.0e-3
+RAMP_OFF_CASES = [("nominal", 1.25e-4), ("nominal", -2.5e-4), ("nominal", 3.5e-4), ("oil_20C", 4.0e-4)]
+
+
+@pytest.mark.parametrize("variant,offset_m", RAMP_OFF_CASES, ids=[f"{v}-{o * 1e6:+.0f}um" for v, o in RAMP_OFF_CASES])
+def test_with_the_ramp_off_a_frozen_sensor_beyond_its_engage_distance_is_probed_too(variant, offset_m):
+    """The hardware example runs without the breakaway ramp, so nothing gives up beyond 3 counts: a
+    frozen sensor 5-16 counts short left i_th + K1 e (3.1-5.4 mA, under the frozen-sensor check's
+    5.5 mA) driving the rod unseen. With the ramp off the guard covers every error at rest."""
+    d, slot, travel_m, _, late_peak_A, last_s_m = _frozen_and_short(
+        offset_m, 2.0, plant_set=_variant(variant), overrides=("axis_defaults.controller.breakaway_ramp_mA_per_s=0",))
+    try:
+        print(f"\nramp off, frozen {offset_m * 1e6:+.0f} um short ({variant}): true-rod travel {travel_m * 1e3:.2f} mm "
+              f"in 2 s, current after the probe {late_peak_A * 1e3:.2f} mA, state {AxisState(slot.state).name}")
+        assert late_peak_A == 0.0 and last_s_m <= 2.0e-5
+        assert travel_m <= REST_CREEP_RAMP_OFF_BOUND_M
+    finally:
+        d.close()
+
+
 def test_without_the_rest_guard_the_push_drives_the_rod_unseen():
     """The defect the guard closes, shown (so the test above can fail): with ``rest_verify_s = 0`` the
     push stays on and the nominal rod creeps millimetres in 2 s with the daemon reading it still."""

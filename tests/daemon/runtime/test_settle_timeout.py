@@ -53,7 +53,8 @@ def test_an_axis_stuck_short_of_its_target_aborts_it_not_settled_and_holds_on(ti
             t_s, axis, code, serial, err_m = aborted[0]
             assert (axis, code, serial) == (0, int(AbortReason.NOT_SETTLED), 7)
             assert t_end + timeout_s <= t_s <= t_end + timeout_s + 0.002
-            assert err_m == pytest.approx(slot.ctrl.position_m - target_m, abs=2.5e-5)
+            # the error when it gave up (the rod may move a count after: the rest guard's probe)
+            assert -err_m > cfg.targets.in_position_tolerance_m
             print(f"\nnot settled: aborted {(t_s - t_end) * 1e3:.0f} ms after the reference ended, "
                   f"{-err_m * 1e6:.0f} um short")
             assert slot.serial == 0 and loop.active_serial == 0
