@@ -120,7 +120,14 @@ def test_telemetry_reaches_a_subscriber_complete(rig):
             trackers.setdefault(axis, GapTracker()).add(b)
 
     sub = c.subscribe_telemetry_bin(on_batch)
-    time.sleep(3.0)
+    # Until both axes have 2.5 s of rows (10 s at most): the subject is completeness, not the rate, and
+    # a fixed 3 s once gave 2416 rows on a loaded machine (the subscription took a while to start).
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        with lock:
+            if len(trackers) == 2 and all(g.rows >= 2500 for g in trackers.values()):
+                break
+        time.sleep(0.1)
     sub.undeclare()
     assert set(trackers) == {"x", "y"}
     for axis, g in trackers.items():
