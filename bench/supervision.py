@@ -29,7 +29,8 @@ def _cost() -> dict:
 
     cfg = load_config()
     sf = AxisSafety(cfg.axes["x"], AxisCalibration(), cfg.sample_period_s)
-    ctrl = AxisControl("x", cfg.axes["x"], cfg.sample_period_s)
+    ctrl = AxisControl("x", cfg.axes["x"], cfg.sample_period_s,
+                       in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     s = SensorSample("x", 0, 0.0, 6000, 1600, 1900, 0.15, 3.2e6, 3.8e6, True, True, True)
     ctrl.start(s, 0.0)
     n = 100_000

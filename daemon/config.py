@@ -195,9 +195,10 @@ class Controller(_Strict):
     breakaway_give_up_s: float = Field(
         0.2, gt=0, le=5.0, description="the breakaway ramp at its limit this long with the rod still: the fault "
                                        "position_motion_mismatch (a frozen position sensor, or stuck beyond reach)")
-    # The rest guard (daemon/control/rest_guard.py): at rest within breakaway_engage_m, a current above
-    # rest_probe_current_mA held rest_verify_s with the reading unchanged is clamped to it until the
-    # sensor answers (a stuck rod springs back a count); then to the current the rod held still at.
+    # The rest guard (daemon/control/rest_guard.py): at rest within breakaway_engage_m (every error with
+    # the ramp off), a current above rest_probe_current_mA held rest_verify_s with the reading unchanged
+    # is held at rest_probe_current_mA until the reading changes (a stuck rod springs back a count); a
+    # current at or below the one the rod was seen to stick at is probed again after rest_reverify_s.
     rest_verify_s: float = Field(
         0.03, ge=0, le=1.0, description="at rest, a current above rest_probe_current_mA held this long with the "
                                         "position reading unchanged is probed; 0: off (a frozen sensor then "

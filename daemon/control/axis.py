@@ -7,6 +7,8 @@ internal signal stays readable as an attribute for telemetry.
 
 from __future__ import annotations
 
+import math
+
 from daemon.config import AxisConfig
 from daemon.control.controllers import ControlGains, ControllerKind, TrackingController
 from daemon.control.gains import control_gains, observer_params
@@ -24,18 +26,15 @@ def stick_recovery(cfg: AxisConfig, cap_A: float) -> StickRecovery:
                          c.breakaway_still_m_per_s, c.breakaway_bleed_s, cap_A, c.breakaway_give_up_s)
 
 
-_INF = float("inf")
-
-
-def rest_guard(cfg: AxisConfig, in_position_tolerance_m: float) -> RestGuard:
-    """The at-rest probe the config asks for (``[controller]`` ``rest_verify_s``; off at 0)."""
+def rest_guard(cfg: AxisConfig, in_position_tolerance_m: float, stick: StickRecovery) -> RestGuard:
+    """The at-rest probe the config asks for (``[controller]`` ``rest_verify_s``; off at 0). It covers
+    what the breakaway ramp ``stick`` does not: the errors within its engage distance, or, with the
+    ramp off, every error at rest (no ramp, no ramp give-up: a frozen sensor 4-16 counts short left
+    i_th + K1 e, 2.9-5.4 mA, driving the rod unseen)."""
     c = cfg.controller
-    if c.breakaway_ramp_mA_per_s <= 0.0:
-        # No ramp, so no ramp give-up beyond its engage distance: the guard covers every error at rest
-        # (else a frozen sensor 4-16 counts short left i_th + K1 e, 2.9-5.4 mA, driving the rod unseen).
-        return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3, _INF, _INF)
-    return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3, c.breakaway_engage_m,
-                     in_position_tolerance_m)
+    ramp_on = stick.rate_A_per_s > 0.0
+    return RestGuard(c.rest_verify_s, c.rest_reverify_s, c.rest_probe_current_mA * 1e-3,
+                     stick.engage_m if ramp_on else math.inf, in_position_tolerance_m if ramp_on else math.inf)
 
 
 class AxisControl:
@@ -44,7 +43,9 @@ class AxisControl:
                  "open_loop", "stick", "guard")
 
     def __init__(self, name: str, cfg: AxisConfig, sample_period_s: float,
-                 kind: ControllerKind | None = None, in_position_tolerance_m: float = 1.0e-4) -> None:
+                 kind: ControllerKind | None = None, *, in_position_tolerance_m: float) -> None:
+        """``in_position_tolerance_m``: the config's ``targets.in_position_tolerance_m`` (where the rest
+        guard stops probing: ``rest_guard``)."""
         self.name = name
         self.cfg = cfg
         self.head_area_m2 = cfg.mechanics.head_area_m2
@@ -57,7 +58,7 @@ class AxisControl:
         self.gains = {k: control_gains(cfg, k, sample_period_s) for k in ControllerKind}
         self.controller = TrackingController(self.gains[kind])
         self.stick = stick_recovery(cfg, self.gains[kind].rest_current_cap_A)
-        self.guard = rest_guard(cfg, in_position_tolerance_m)
+        self.guard = rest_guard(cfg, in_position_tolerance_m, self.stick)
         self.t_s = 0.0
         self.position_m = 0.0
         self.error_m = 0.0

@@ -15,9 +15,10 @@ zenoh-telemetry     publishes telemetry every ``telemetry_batch_s`` (``telemetry
 ==================  ============================================================================
 
 Under ``hydrotrack run`` this runs in the companion process, which shares no GIL with the tick;
-there every worker, and Zenoh's runtime threads, run SCHED_FIFO ``loop.helper_priority``
-(``priority``, why: ``workers.set_fifo``), and the ingress budget bounds what a flood can make the
-workers take; Zenoh's threads cost what the network's rate makes them.
+there the workers, and Zenoh's runtime threads, run at ``zenoh.worker_priority`` (``priority``:
+0, SCHED_OTHER, by default; above 0 SCHED_FIFO, why and why not: ``workers.set_fifo`` and the
+config's comment), and the ingress budget bounds what a flood can make the workers take; Zenoh's
+threads cost what the network's rate makes them.
 
 Calls into the runtime are only its thread-safe methods: ``submit_target`` (which may wait a few
 ms for the tick's answer, on our thread), ``command``, ``status``. The event listener only

@@ -120,7 +120,7 @@ class ControlLoop:
         self.simulated = bool(clock.simulated)
         self.slots = tuple(
             AxisSlot(i, name, AxisControl(name, cfg.axes[name], cfg.sample_period_s, kind,
-                                      cfg.targets.in_position_tolerance_m),
+                                      in_position_tolerance_m=cfg.targets.in_position_tolerance_m),
                      AxisSafety(cfg.axes[name], backend.calibration(name), cfg.sample_period_s))
             for i, name in enumerate(backend.axes))
         self.commands = [s.command for s in self.slots]

@@ -63,7 +63,7 @@ def _holds(cfg, kind, targets):
     pp = plant_params_for(cfg)
     out = []
     for j, x1 in enumerate(targets):
-        ctl = AxisControl("x", cfg.axes["x"], DT, kind)
+        ctl = AxisControl("x", cfg.axes["x"], DT, kind, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
         plant = AxisPlant(pp, seed=j, initial_position_m=0.15)
         cal = plant.calibration
         s = SensorSample(axis="x")

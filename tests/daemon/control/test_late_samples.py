@@ -38,7 +38,7 @@ def run(cfg, plant_params, law: str, stale=lambda k: False):
     """The move; ``stale(k)``: tick k gets no new sample. Returns (current, true error) over the move
     and 0.1 s after it."""
     kind, gains = law_gains(cfg, law)
-    ctl = AxisControl("x", cfg.axes["x"], DT, kind)
+    ctl = AxisControl("x", cfg.axes["x"], DT, kind, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     ctl.set_gains(gains)
     plant = AxisPlant(plant_params, seed=1, initial_position_m=START_M)
     cal = plant.calibration
@@ -94,7 +94,7 @@ def test_a_stale_tick_predicts_the_position_for_the_law(cfg):
     age, so the position term does not read the sample's age as following error (K1*v*dt: 1.5 mA at
     0.18 m/s); the supervision still sees the measured position."""
     kind, gains = law_gains(cfg, "afc")
-    ctl = AxisControl("x", cfg.axes["x"], DT, kind)
+    ctl = AxisControl("x", cfg.axes["x"], DT, kind, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     speed = 0.18
     s = SensorSample(axis="x", seq=0, t_s=0.0, position_m=0.1)
     ctl.start(s, 0.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from daemon.config import load_config
-from daemon.control.axis import rest_guard
+from daemon.control.axis import rest_guard, stick_recovery
 from daemon.control.rest_guard import RestGuard
 from tests.support.config_refusal import assert_refused
 
@@ -17,7 +17,7 @@ PUSH_A = 2.5e-3
 
 def _guard() -> RestGuard:
     cfg = load_config()
-    return rest_guard(cfg.axes["x"], cfg.targets.in_position_tolerance_m)
+    return rest_guard(cfg.axes["x"], cfg.targets.in_position_tolerance_m, stick_recovery(cfg.axes["x"], 0.0))
 
 
 def _run(g: RestGuard, n: int, i_A: float = PUSH_A, e_m: float = 2 * Q, x_m: float = 0.1, at_rest: bool = True):
@@ -78,7 +78,7 @@ def test_it_stays_out_of_moves_the_ramps_domain_and_errors_beyond_the_tolerance(
 
 def test_with_the_breakaway_ramp_off_it_covers_every_error_at_rest():
     cfg = load_config(overrides=["axis_defaults.controller.breakaway_ramp_mA_per_s=0"])
-    g = rest_guard(cfg.axes["x"], cfg.targets.in_position_tolerance_m)
+    g = rest_guard(cfg.axes["x"], cfg.targets.in_position_tolerance_m, stick_recovery(cfg.axes["x"], 0.0))
     assert g.engage_m == float("inf") and g.release_m == float("inf")
     out = _run(g, 100, e_m=0.3e-3)  # 12 counts short: no ramp would give up here
     assert out[-1] == 0.0 and g.probing
@@ -104,7 +104,7 @@ def test_every_reset_of_the_axis_forgets_the_probe():
     from daemon.control.axis import AxisControl
     from hal import SensorSample
 
-    ax = AxisControl("x", cfg.axes["x"], DT)
+    ax = AxisControl("x", cfg.axes["x"], DT, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     s = SensorSample(axis="x", seq=0, t_s=0.0, position_m=0.15)
     ax.start(s, 0.0)
     for reset in (lambda: ax.start(s, 0.0), lambda: ax.move_to(0.16, 0.0), lambda: ax.follow(ax.plan(0.15, 0.0)),

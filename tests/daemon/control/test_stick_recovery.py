@@ -88,7 +88,7 @@ def _sample(x_m: float, seq: int) -> SensorSample:
 
 def test_the_axis_resets_it_on_enable_new_target_and_law_switch():
     """Enable and fault reset go through ``start``; a new target through ``follow``/``move_to``."""
-    ax = AxisControl("x", CFG.axes["x"], DT)
+    ax = AxisControl("x", CFG.axes["x"], DT, in_position_tolerance_m=CFG.targets.in_position_tolerance_m)
     assert ax.stick.rate_A_per_s > 0.0
     assert ax.stick.rate_A_per_s == pytest.approx(CFG.axes["x"].controller.breakaway_ramp_mA_per_s * 1e-3)
     assert ax.stick.cap_A == pytest.approx(0.9 * CFG.axes["x"].safety.motion_current_mA * 1e-3)

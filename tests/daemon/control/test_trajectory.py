@@ -125,7 +125,8 @@ def test_hold_brings_a_running_move_to_rest_smoothly_inside_the_limits(p0, first
     from daemon.control.axis import AxisControl
     from hal import SensorSample
 
-    ax = AxisControl("x", DaemonConfig().axes["x"], 1e-3)
+    cfg = DaemonConfig()
+    ax = AxisControl("x", cfg.axes["x"], 1e-3, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     lim = ax.limits
     ax.start(SensorSample("x", seq=0, t_s=0.0, position_m=p0), 0.0)
     move = ax.move_to(first, 0.0)

@@ -195,7 +195,8 @@ def test_telemetry_rows_carry_the_pressures_of_the_sample_the_tick_used(cfg):
 
 
 def test_open_loop_mode_drives_a_preset_current_and_hands_back_a_hold(cfg):
-    ax = AxisControl("x", cfg.axes["x"], cfg.sample_period_s)
+    ax = AxisControl("x", cfg.axes["x"], cfg.sample_period_s,
+                     in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
     s = SensorSample("x", seq=0, t_s=0.0, position_m=0.1, position_valid=True, p_head_valid=True, p_rod_valid=True)
     ax.start(s, 0.0)
     lim = ax.controller.gains.current_limit_A
