@@ -20,6 +20,7 @@ TARGETS = 20
 def _waits_ms(cfg, plant_params, rng) -> list[float]:
     from daemon.control.axis import AxisControl
     from hal import SensorSample
+    from plant_emulator.embedded import fill_sample
     from plant_emulator.model import AxisPlant
 
     dt = cfg.sample_period_s
@@ -28,13 +29,10 @@ def _waits_ms(cfg, plant_params, rng) -> list[float]:
         x1 = round(0.15 + rng.choice([-1, 1]) * rng.uniform(2e-3, 30e-3), 6)
         ctl = AxisControl("x", cfg.axes["x"], dt, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
         plant = AxisPlant(plant_params, seed=j, initial_position_m=0.15)
-        cal, s = plant.calibration, SensorSample(axis="x")
+        s = SensorSample(axis="x")
         x_ref, still_s, pushed = None, 0.0, False
         for k in range(900):
-            m = plant.measure()
-            s.seq, s.t_s = k, k * dt
-            s.position_m = cal.position_m(m.position_counts)
-            s.p_head_Pa, s.p_rod_Pa = cal.pressure_Pa(m.p_head_counts), cal.pressure_Pa(m.p_rod_counts)
+            fill_sample(plant, s)
             if k == 0:
                 ctl.start(s, 0.0)
             if k == 200:

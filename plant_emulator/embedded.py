@@ -123,24 +123,8 @@ class EmbeddedBackend(hal.HalBackend):
         self.is_open = True
         self._safe = False
         for plant, sample in zip(self.plants, self._samples, strict=True):
-            self._fill(plant, sample)
+            fill_sample(plant, sample)
 
-    @staticmethod
-    def _fill(plant: AxisPlant, sample: SensorSample) -> None:
-        m = plant.measure()
-        cal = plant.calibration
-        sample.seq += 1
-        sample.t_s = plant.time_s
-        sample.position_counts = m.position_counts
-        sample.p_head_counts = m.p_head_counts
-        sample.p_rod_counts = m.p_rod_counts
-        sample.position_m = cal.position_m(m.position_counts)
-        sample.p_head_Pa = cal.pressure_Pa(m.p_head_counts)
-        sample.p_rod_Pa = cal.pressure_Pa(m.p_rod_counts)
-        sample.position_valid = m.position_valid
-        sample.p_head_valid = m.p_head_valid
-        sample.p_rod_valid = m.p_rod_valid
-        sample.valve_failsafe = False
 
     def read(self) -> Sequence[SensorSample]:
         self._require_open()
@@ -169,7 +153,7 @@ class EmbeddedBackend(hal.HalBackend):
         currents = self._currents
         for k, plant in enumerate(self.plants):
             plant.step(currents[k], dt)
-            self._fill(plant, self._samples[k])
+            fill_sample(plant, self._samples[k])
         if self._truth:
             self._fill_truth()
 
@@ -218,3 +202,22 @@ class EmbeddedBackend(hal.HalBackend):
 
 
 hal.register("embedded", EmbeddedBackend)
+
+
+def fill_sample(plant: AxisPlant, sample: SensorSample) -> None:
+    """The plant's next measurement into ``sample`` (seq + 1, the plant's time), as this backend reads it;
+    also for analyses that step an axis on a plant without a backend (bench rest-push, the hold tests)."""
+    m = plant.measure()
+    cal = plant.calibration
+    sample.seq += 1
+    sample.t_s = plant.time_s
+    sample.position_counts = m.position_counts
+    sample.p_head_counts = m.p_head_counts
+    sample.p_rod_counts = m.p_rod_counts
+    sample.position_m = cal.position_m(m.position_counts)
+    sample.p_head_Pa = cal.pressure_Pa(m.p_head_counts)
+    sample.p_rod_Pa = cal.pressure_Pa(m.p_rod_counts)
+    sample.position_valid = m.position_valid
+    sample.p_head_valid = m.p_head_valid
+    sample.p_rod_valid = m.p_rod_valid
+    sample.valve_failsafe = False

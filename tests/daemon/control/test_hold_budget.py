@@ -19,6 +19,7 @@ from daemon.control.certificate import plant_params_for
 from daemon.control.controllers import ControllerKind, TrackingController
 from daemon.control.gains import control_gains
 from hal import SensorSample
+from plant_emulator.embedded import fill_sample
 from plant_emulator.model import AxisPlant
 
 DT = 1e-3
@@ -65,15 +66,11 @@ def _holds(cfg, kind, targets):
     for j, x1 in enumerate(targets):
         ctl = AxisControl("x", cfg.axes["x"], DT, kind, in_position_tolerance_m=cfg.targets.in_position_tolerance_m)
         plant = AxisPlant(pp, seed=j, initial_position_m=0.15)
-        cal = plant.calibration
         s = SensorSample(axis="x")
         cur, err = [], []
         traj = None
         for k in range(1000):
-            m = plant.measure()
-            s.seq, s.t_s = k, k * DT
-            s.position_m = cal.position_m(m.position_counts)
-            s.p_head_Pa, s.p_rod_Pa = cal.pressure_Pa(m.p_head_counts), cal.pressure_Pa(m.p_rod_counts)
+            fill_sample(plant, s)  # seq k, the plant's time
             if k == 0:
                 ctl.start(s, 0.0)
             if k == 200:

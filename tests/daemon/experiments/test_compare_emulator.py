@@ -26,6 +26,7 @@ import pytest
 from daemon.config import load_config
 from daemon.control.controllers import ControllerKind
 from daemon.experiments import compare as C
+from plant_emulator import embedded
 from plant_emulator.embedded import EmbeddedBackend
 
 pytestmark = pytest.mark.timeout(30)
@@ -67,7 +68,7 @@ def test_emulator_process_is_the_embedded_plant_bit_for_bit(cfg, started_emulato
     emu = C.run_one(cfg, ControllerKind.AFC, "emulator")
     assert_gone(started_emulators)
 
-    write, fill = EmbeddedBackend.write, EmbeddedBackend._fill
+    write, fill = EmbeddedBackend.write, embedded.fill_sample
 
     def wire_write(self, commands):  # what hal.wire does to the current: integer microamps
         for c in commands:
@@ -79,7 +80,7 @@ def test_emulator_process_is_the_embedded_plant_bit_for_bit(cfg, started_emulato
         sample.t_s = round(plant.time_s / plant.sample_period_s) * round(plant.sample_period_s * 1e9) * 1e-9
 
     monkeypatch.setattr(EmbeddedBackend, "write", wire_write)
-    monkeypatch.setattr(EmbeddedBackend, "_fill", staticmethod(wire_fill))
+    monkeypatch.setattr(embedded, "fill_sample", wire_fill)  # the backend looks it up at each read
     emb = C.run_one(cfg, ControllerKind.AFC, "embedded")
     for k in KEYS:
         np.testing.assert_array_equal(emu.recording[k], emb.recording[k], err_msg=k)
